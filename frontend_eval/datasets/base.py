@@ -1,0 +1,251 @@
+"""The one Sequence interface every reader implements, and the image helpers the readers share.
+
+Conventions (the whole package keeps them):
+- images are resized to a *working resolution* ``(height, width)``; intrinsics ``K`` are scaled to it the way
+  SfMLearner's data preparation does (fx, cx by W/W0; fy, cy by H/H0);
+- ``color`` is float32 RGB in [0, 1], shape (H, W, 3); ``gray`` is float32 in [0, 1], shape (H, W);
+- poses are camera-to-world 4x4 float64 (``T_w_c``); a frame without a ground-truth pose has ``T_w_c = None``;
+- ``depth`` is float32 metres, 0 where there is no measurement; ``semantics`` is uint8 class index in the
+  sequence's label set (``class_names``), 255 = ignore; ``dynamic`` is bool, True on independently moving objects.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DataError
+
+IGNORE_LABEL = 255
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame at the working resolution, with whatever ground truth the dataset has."""
+
+    index: int
+    timestamp: float
+    color: np.ndarray
+    gray: np.ndarray
+    K: np.ndarray
+    T_w_c: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    semantics: np.ndarray | None = None
+    dynamic: np.ndarray | None = None
+    valid: bool = True
+    path: Path | None = None
+
+
+@dataclass
+class SequenceInfo:
+    """What ``frontend-eval info`` reports for one sequence."""
+
+    name: str
+    frames: int
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    has_poses: bool
+    has_depth: bool
+    has_semantics: bool
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        d = {
+            "name": self.name,
+            "frames": int(self.frames),
+            "width": int(self.width),
+            "height": int(self.height),
+            "fx": float(self.fx),
+            "fy": float(self.fy),
+            "cx": float(self.cx),
+            "cy": float(self.cy),
+            "has_poses": bool(self.has_poses),
+            "has_depth": bool(self.has_depth),
+            "has_semantics": bool(self.has_semantics),
+        }
+        d.update(self.extra)
+        return d
+
+
+class Sequence(abc.ABC):
+    """A sequence of frames read lazily from disk; metadata (intrinsics, poses, timestamps) is parsed once.
+
+    Subclasses set, in ``__init__``: ``name``, ``kind``, ``root`` (the sequence folder), ``height``, ``width``,
+    ``K`` (3x3 at the working resolution), ``timestamps`` (N,), ``poses`` ((N, 4, 4) camera-to-world or None;
+    rows of an invalid frame are NaN), ``valid`` ((N,) bool), ``class_names`` (list or None), and implement
+    ``_load(i) -> Frame``.
+    """
+
+    name: str
+    kind: str
+    root: Path
+    height: int
+    width: int
+    K: np.ndarray
+    timestamps: np.ndarray
+    poses: np.ndarray | None
+    valid: np.ndarray
+    class_names: list[str] | None = None
+
+    def __len__(self) -> int:
+        return int(len(self.timestamps))
+
+    def __getitem__(self, i: int) -> Frame:
+        n = len(self)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"frame {i} out of range for sequence {self.name!r} with {n} frames")
+        return self._load(i)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self[i]
+
+    @abc.abstractmethod
+    def _load(self, i: int) -> Frame:
+        """Read frame ``i`` from disk."""
+
+    @property
+    def has_poses(self) -> bool:
+        return self.poses is not None
+
+    @property
+    def has_depth(self) -> bool:
+        return False
+
+    @property
+    def has_semantics(self) -> bool:
+        return False
+
+    def info(self) -> SequenceInfo:
+        return SequenceInfo(
+            name=self.name,
+            frames=len(self),
+            width=self.width,
+            height=self.height,
+            fx=float(self.K[0, 0]),
+            fy=float(self.K[1, 1]),
+            cx=float(self.K[0, 2]),
+            cy=float(self.K[1, 2]),
+            has_poses=self.has_poses,
+            has_depth=self.has_depth,
+            has_semantics=self.has_semantics,
+        )
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}: {len(self)} frames at {self.height}x{self.width}>"
+
+
+class Dataset(abc.ABC):
+    """A dataset folder: one or more named sequences of one kind."""
+
+    kind: str
+    root: Path
+
+    @property
+    @abc.abstractmethod
+    def sequence_names(self) -> list[str]:
+        """Names of the sequences under the root, sorted."""
+
+    @abc.abstractmethod
+    def sequence(self, name: str) -> Sequence:
+        """Open one sequence by name (raises DataError naming the folder when it does not exist)."""
+
+    def sequences(self) -> list[Sequence]:
+        return [self.sequence(n) for n in self.sequence_names]
+
+    def _unknown(self, name: str) -> DataError:
+        return DataError(self.root, f"no sequence {name!r} here (found: {', '.join(self.sequence_names) or 'none'})")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Shared helpers for the readers
+
+
+def scale_intrinsics(K: np.ndarray, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> np.ndarray:
+    """K at the working resolution: fx, cx scaled by W/W0 and fy, cy by H/H0 (SfMLearner's convention)."""
+    sy = dst_hw[0] / src_hw[0]
+    sx = dst_hw[1] / src_hw[1]
+    K2 = np.array(K, dtype=np.float64, copy=True)[:3, :3]
+    K2[0, 0] *= sx
+    K2[0, 2] *= sx
+    K2[1, 1] *= sy
+    K2[1, 2] *= sy
+    K2[0, 1] *= sx
+    return K2
+
+
+def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """cv2.imread that raises DataError naming the file when it is missing or unreadable."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "image file is missing")
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise DataError(path, "cannot decode image (corrupt or not an image)")
+    return img
+
+
+def load_color_gray(path: Path, hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Read an 8-bit image (colour or gray) and return RGB and gray float32 in [0, 1] at ``hw`` (INTER_AREA)."""
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img / 257.0).round().astype(np.uint8)
+        else:
+            raise DataError(path, f"unsupported image dtype {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]
+    h, w = hw
+    if img.shape[0] != h or img.shape[1] != w:
+        interp = cv2.INTER_AREA if (img.shape[0] > h and img.shape[1] > w) else cv2.INTER_LINEAR
+        img = cv2.resize(img, (w, h), interpolation=interp)
+    if img.ndim == 2:
+        gray = img.astype(np.float32) / 255.0
+        color = np.repeat(gray[:, :, None], 3, axis=2)
+    else:
+        rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        color = rgb.astype(np.float32) / 255.0
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
+    return color, gray
+
+
+def resize_nearest(arr: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize for depth and label maps (never blends values across edges)."""
+    h, w = hw
+    if arr.shape[0] == h and arr.shape[1] == w:
+        return arr
+    return cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST)
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(height, width) of an image file, read once (raises DataError naming the file)."""
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
+    return int(img.shape[0]), int(img.shape[1])
+
+
+def parse_float_row(text: str, path: Path, line: int, n: int | None = None) -> np.ndarray:
+    """Parse whitespace-separated floats; DataError naming file and line when it does not parse or count != n."""
+    try:
+        vals = np.array([float(t) for t in text.split()], dtype=np.float64)
+    except ValueError:
+        raise DataError(path, f"cannot parse numbers from {text.strip()[:60]!r}", line) from None
+    if n is not None and vals.size != n:
+        raise DataError(path, f"expected {n} numbers, found {vals.size}", line)
+    return vals
+
+
+def pose_from_3x4_row(row: np.ndarray) -> np.ndarray:
+    """A KITTI pose row (12 numbers, row-major 3x4) as a 4x4 matrix."""
+    T = np.eye(4)
+    T[:3, :4] = row.reshape(3, 4)
+    return T

@@ -1,0 +1,39 @@
+"""Named errors for bad input: each one says which file (and line) is wrong and what is wrong with it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class FrontendEvalError(Exception):
+    """Base class of every error the tool raises on purpose (the CLI turns these into one line, exit 2)."""
+
+
+class DataError(FrontendEvalError):
+    """A dataset, trajectory or calibration file is missing, unreadable or malformed.
+
+    ``path`` names the file (or folder), ``line`` the 1-based line where there is one.
+    """
+
+    def __init__(self, path: str | Path | None, message: str, line: int | None = None):
+        self.path = None if path is None else Path(path)
+        self.line = line
+        self.message = message
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        where = ""
+        if self.path is not None:
+            where = f"{self.path}"
+            if self.line is not None:
+                where += f":{self.line}"
+            where += ": "
+        return f"{where}{self.message}"
+
+
+class ConfigError(FrontendEvalError):
+    """A configuration value or key is invalid (unknown keys are named)."""
+
+
+class DegenerateTrajectoryError(FrontendEvalError):
+    """An alignment is undefined for this input (stationary or collinear positions: rank-deficient covariance)."""
