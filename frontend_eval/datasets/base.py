@@ -249,3 +249,51 @@ def pose_from_3x4_row(row: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :4] = row.reshape(3, 4)
     return T
+
+
+def data_lines(path: Path, what: str = "file"):
+    """(1-based line number, stripped text) of every non-empty, non-'#' line; DataError naming the file when unreadable."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, f"{what} is missing")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"cannot read {what} as text ({exc.__class__.__name__})") from None
+    return [(k, s.strip()) for k, s in enumerate(text.splitlines(), start=1) if s.strip() and not s.strip().startswith("#")]
+
+
+def numbered_files(folder: Path, suffixes: tuple[str, ...] = (".png",), contiguous: bool = True) -> list[Path]:
+    """Files named by an integer (NNNNNN.png) in ``folder``, sorted numerically; with ``contiguous`` a gap in
+    0..max raises DataError naming the first missing file (zero-padded like its neighbours)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataError(folder, "image folder is missing")
+    found = {}
+    for p in folder.iterdir():
+        if p.suffix.lower() in suffixes and p.stem.isdigit() and p.is_file():
+            found[int(p.stem)] = p
+    if not found:
+        raise DataError(folder, f"no numbered {'/'.join(suffixes)} files in folder")
+    ids = sorted(found)
+    if contiguous and len(ids) != ids[-1] + 1:
+        missing = next(k for k in range(ids[-1] + 1) if k not in found)
+        ref = found[ids[0]]
+        raise DataError(folder / f"{missing:0{len(ref.stem)}d}{ref.suffix}", f"image missing from the numbering 0..{ids[-1]}")
+    return [found[k] for k in ids]
+
+
+def read_depth(path: Path, divisor: float, hw: tuple[int, int]) -> np.ndarray:
+    """A single-channel integer depth PNG as float32 metres (value / divisor, 0 = no depth) at ``hw`` (nearest)."""
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
+        raise DataError(path, f"depth image must be single-channel uint16, found {img.dtype} with shape {img.shape}")
+    return resize_nearest(img, hw).astype(np.float32) / np.float32(divisor)
+
+
+def read_label(path: Path, hw: tuple[int, int]) -> np.ndarray:
+    """A single-channel integer label PNG (uint8 or uint16) at ``hw``, resized nearest, dtype kept."""
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
+        raise DataError(path, f"label image must be single-channel uint8/uint16, found {img.dtype} with shape {img.shape}")
+    return resize_nearest(img, hw)

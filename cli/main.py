@@ -1,0 +1,33 @@
+"""The ``frontend-eval`` command: a click group; each command is thin (parse, call the library, print)."""
+
+from __future__ import annotations
+
+import warnings
+
+import click
+
+from frontend_eval import __version__
+
+from .evaluate_cmd import evaluate
+from .info_cmd import info
+from .synth_cmd import synth
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    click.echo(f"warning: {message}", err=True)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
+@click.version_option(__version__, prog_name="frontend-eval")
+def main() -> None:
+    """Dense monocular SLAM front-end with a learned outlier-mask prior (Zhang & Leonard, ICRA 2021):
+    readers for KITTI / ScanNet / TUM RGB-D, synthetic sequences, and the paper's evaluation metrics."""
+    warnings.showwarning = _show_warning
+
+
+main.add_command(info)
+main.add_command(synth)
+main.add_command(evaluate)
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
