@@ -7,25 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .datasets.base import parse_float_row, pose_from_3x4_row
+from .datasets.base import data_lines, parse_float_row, pose_from_3x4_row
 from .errors import DataError
 
 TRAJECTORY_FORMATS = ("kitti", "tum")
-
-
-def _data_lines(path: Path):
-    """(1-based line number, text) of every non-empty, non-comment line; DataError when unreadable."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(path, "trajectory file is missing")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(path, f"cannot read as text ({exc.__class__.__name__})") from None
-    for k, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if s and not s.startswith("#"):
-            yield k, s
 
 
 def _format_hint(n: int) -> str:
@@ -40,7 +25,7 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
     """Read a KITTI pose file: one row-major 3x4 camera-to-world matrix (12 numbers) a line -> (N, 4, 4)."""
     path = Path(path)
     rows = []
-    for k, s in _data_lines(path):
+    for k, s in data_lines(path, "trajectory file"):
         vals = parse_float_row(s, path, k)
         if vals.size != 12:
             raise DataError(path, f"expected 12 numbers (KITTI pose row), found {vals.size}{_format_hint(vals.size)}", k)
@@ -95,7 +80,7 @@ def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory (timestamp tx ty tz qx qy qz qw a line) -> timestamps (N,), poses (N, 4, 4)."""
     path = Path(path)
     ts, poses = [], []
-    for k, s in _data_lines(path):
+    for k, s in data_lines(path, "trajectory file"):
         vals = parse_float_row(s.replace(",", " "), path, k)
         if vals.size != 8:
             raise DataError(path, f"expected 8 numbers (TUM: t tx ty tz qx qy qz qw), found {vals.size}{_format_hint(vals.size)}", k)

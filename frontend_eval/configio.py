@@ -1,0 +1,124 @@
+"""Nested dataclass configurations from YAML: every key must exist (unknown keys are rejected by their dotted name),
+every value is coerced to the field's type, and the fully resolved result can be written back out."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ConfigError
+
+
+def _field_types(cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints.get(f.name, Any) for f in dataclasses.fields(cls)}
+
+
+def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
+    """``value`` as type ``tp`` (int, float, bool, str, tuple, nested dataclass); ConfigError naming the key."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: '{where}' must be a mapping, got {value!r}")
+        return from_dict(tp, value, source=source, prefix=where + ".")
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", object)):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(value, args[0], where, source)
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{source}: '{where}' must be true or false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+            raise ConfigError(f"{source}: '{where}' must be an integer, got {value!r}")
+        return int(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{source}: '{where}' must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{source}: '{where}' must be a string, got {value!r}")
+        return value
+    if tp is tuple or origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{source}: '{where}' must be a list, got {value!r}")
+        args = typing.get_args(tp)
+        item = args[0] if args else Any
+        if item is Any:
+            return tuple(value)
+        return tuple(_coerce(v, item, f"{where}[{i}]", source) for i, v in enumerate(value))
+    return value
+
+
+def from_dict(cls, data: dict, source: str = "config", prefix: str = "", base=None):
+    """Build dataclass ``cls`` from ``data`` over ``base`` (or the defaults); unknown keys -> ConfigError by name."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: '{prefix.rstrip('.') or 'top level'}' must be a mapping")
+    types = _field_types(cls)
+    unknown = [k for k in data if k not in types]
+    if unknown:
+        names = ", ".join(f"'{prefix}{k}'" for k in unknown)
+        valid = ", ".join(sorted(types))
+        raise ConfigError(f"{source}: unknown key {names} (valid keys here: {valid})")
+    current = base if base is not None else cls()
+    kwargs = {}
+    for name, tp in types.items():
+        if name not in data:
+            continue
+        where = prefix + name
+        value = data[name]
+        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+            kwargs[name] = from_dict(tp, value, source=source, prefix=where + ".", base=getattr(current, name))
+        else:
+            kwargs[name] = _coerce(value, tp, where, source)
+    try:
+        return dataclasses.replace(current, **kwargs)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'}: {exc}") from None
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Read a YAML mapping; ConfigError naming the file when it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{line}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return data
+
+
+def to_dict(obj) -> dict:
+    """A dataclass as plain YAML-friendly data (tuples become lists)."""
+
+    def conv(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+
+    return conv(obj)
+
+
+def dump_yaml(obj) -> str:
+    """The fully resolved configuration as YAML text."""
+    return yaml.safe_dump(to_dict(obj), sort_keys=False)

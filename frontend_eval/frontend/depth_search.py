@@ -1,0 +1,181 @@
+"""Discrete depth search (paper §IV "Discrete Depth Search", eq. 8), batched torch, inverse depth.
+
+For every keyframe pixel p the 3×3 patch ω around p is projected into the current frame with the estimated pose
+T_f_kf at a few candidate inverse depths, I_f is sampled bilinearly, and the candidate maximising the NCC between
+I'_kf = a·I_kf + b and I_f(Π(ω)) gives the measurement x for the posterior update.
+
+Reading of the paper (the default, ``patch_depth="per_pixel"``): "For each pixel in ω, the depth range of two
+standard deviations (2σ_{k−1}) above and below the Gaussian mean μ_{k−1} is discretized into a few points. We
+discretize the entire patch (D_kf(ω)) together ... The center pixel is assigned with the discrete depth point that
+maximizes the NCC score." So every patch pixel q has its own range [μ(q) − 2σ(q), μ(q) + 2σ(q)] (clamped at
+min_inv_depth), all nine are discretised with the same fractions s_k ∈ [0, 1] (candidate k puts q at
+lo(q) + s_k·(hi(q) − lo(q))), and the centre takes its own k-th point for the best k. Because the fraction is shared,
+candidate k is one full-image warp of I_f, and the patch of p is the 3×3 neighbourhood of that warp.
+``patch_depth="centre"`` is the alternative (a fronto-parallel patch: all nine pixels at the centre's candidate).
+
+NCC: ``zero_mean=True`` (default) uses the mean-subtracted NCC of REMODE/SVO, for which the 0.5 threshold is meant;
+``zero_mean=False`` is eq. 8 exactly as printed (no mean subtraction — there I'_kf's offset b matters and scores of
+positive images sit near 1, so a threshold near 0.9+ is needed). For the zero-mean NCC, a > 0 and b have no effect.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from frontend_eval import geometry
+from frontend_eval.frontend.depth_filter import search_range, tau2_one_pixel
+
+__all__ = ["DepthSearchResult", "discrete_depth_search", "candidate_inv_depths"]
+
+_OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+_N_PATCH = float(len(_OFFSETS))
+
+
+class DepthSearchResult(NamedTuple):
+    """Depth search output, each (B, H, W): measurement x (1/m; = μ where none), has_measurement (bool),
+    best_ncc (NaN where no candidate was valid), tau2 (τ² of x, (1/m)², from tau2_one_pixel)."""
+
+    measurement: Tensor
+    has_measurement: Tensor
+    best_ncc: Tensor
+    tau2: Tensor
+
+
+def _shift(x: Tensor, dy: int, dx: int, fill) -> Tensor:
+    """y[:, i, j] = x[:, i + dy, j + dx], ``fill`` where that falls outside: (B,H,W) -> (B,H,W)."""
+    H, W = x.shape[-2:]
+    out = torch.full_like(x, fill)
+    out[:, max(0, -dy) : H - max(0, dy), max(0, -dx) : W - max(0, dx)] = x[
+        :, max(0, dy) : H + min(0, dy), max(0, dx) : W + min(0, dx)
+    ]
+    return out
+
+
+def candidate_inv_depths(lo: Tensor, hi: Tensor, n_samples: int) -> Tensor:
+    """The search grid ρ_k = lo + s_k (hi − lo), s_k = k/(n−1): (B,H,W) -> (n_samples, B, H, W)."""
+    s = torch.linspace(0.0, 1.0, n_samples, dtype=lo.dtype, device=lo.device).view(-1, 1, 1, 1)
+    return lo[None] + s * (hi - lo)[None]
+
+
+def _warp(I_f: Tensor, X_kf: Tensor, T_f_kf: Tensor, K: Tensor):
+    """I_f(Π(X)) for keyframe points X (B,H,W,3): -> (values (B,H,W), valid (B,H,W): inside and in front)."""
+    uv, z = geometry.project(geometry.transform_points(T_f_kf, X_kf), K)
+    val, inside = geometry.bilinear_sample(I_f, uv)
+    return val, inside & (z > 0)
+
+
+def _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean: bool, var_floor: float) -> Tensor:
+    """NCC of two 9-sample patches from their sums (eq. 8; mean-subtracted if zero_mean): (B,H,W) each -> (B,H,W)."""
+    if zero_mean:
+        cov = s_ab - s_a * s_b / _N_PATCH
+        va = (s_aa - s_a * s_a / _N_PATCH).clamp_min(0.0)
+        vb = (s_bb - s_b * s_b / _N_PATCH).clamp_min(var_floor)
+        return cov / torch.sqrt(va * vb).clamp_min(torch.finfo(s_a.dtype).tiny)
+    return s_ab / torch.sqrt(s_aa * s_bb).clamp_min(torch.finfo(s_a.dtype).tiny)
+
+
+def discrete_depth_search(
+    I_kf: Tensor,
+    I_f: Tensor,
+    mu: Tensor,
+    sigma: Tensor,
+    T_f_kf: Tensor,
+    K: Tensor,
+    a=1.0,
+    b=0.0,
+    n_samples: int = 16,
+    min_inv_depth: float = 1e-3,
+    ncc_threshold: float = 0.5,
+    min_patch_std: float = 0.01,
+    zero_mean: bool = True,
+    patch_depth: str = "per_pixel",
+    require_full_range: bool = False,
+    tau_lambda_px: float = 1.0,
+    n_sigma: float = 2.0,
+) -> DepthSearchResult:
+    """Paper eq. 8 by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
+    T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W).
+
+    No measurement where: the keyframe patch leaves the keyframe image; its std (of I_kf, intensity units) is below
+    min_patch_std; no candidate has all nine projections inside I_f and in front of the camera (with
+    require_full_range, where any candidate fails that); or the best NCC is below ncc_threshold.
+    Cost: n_samples full-image warps (×9 for patch_depth="centre"); memory O(B·H·W), independent of n_samples.
+    """
+    if I_kf.dim() != 3 or I_f.shape[0] != I_kf.shape[0] or I_f.dim() != 3:
+        raise ValueError(
+            f"discrete_depth_search: I_kf, I_f must be (B,H,W); got {tuple(I_kf.shape)}, {tuple(I_f.shape)}"
+        )
+    if mu.shape != I_kf.shape or sigma.shape != I_kf.shape:
+        raise ValueError(
+            f"discrete_depth_search: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)} "
+            f"must match I_kf {tuple(I_kf.shape)}"
+        )
+    if patch_depth not in ("per_pixel", "centre"):
+        raise ValueError(f"discrete_depth_search: patch_depth must be 'per_pixel' or 'centre', got {patch_depth!r}")
+    if n_samples < 2:
+        raise ValueError(f"discrete_depth_search: n_samples must be >= 2, got {n_samples}")
+    dtype, dev = mu.dtype, mu.device
+    B, H, W = mu.shape
+    I_kf = I_kf.to(dtype)
+    I_f = I_f.to(dtype)
+    T = T_f_kf.to(dtype)
+    Km = K.to(dtype)
+    a_t = torch.as_tensor(a, dtype=dtype, device=dev).reshape(-1, 1, 1)
+    b_t = torch.as_tensor(b, dtype=dtype, device=dev).reshape(-1, 1, 1)
+    I_kf_aff = a_t * I_kf + b_t
+
+    # keyframe patch sums (candidate independent) and texture test
+    kf_patch = [_shift(I_kf_aff, dy, dx, 0.0) for dy, dx in _OFFSETS]
+    s_a = sum(kf_patch)
+    s_aa = sum(p * p for p in kf_patch)
+    raw = [_shift(I_kf, dy, dx, 0.0) for dy, dx in _OFFSETS]
+    raw_mean = sum(raw) / _N_PATCH
+    raw_var = (sum(r * r for r in raw) / _N_PATCH - raw_mean * raw_mean).clamp_min(0.0)
+    border = torch.zeros(B, H, W, dtype=torch.bool, device=dev)
+    border[:, 1:-1, 1:-1] = True
+    textured = raw_var >= min_patch_std**2
+    var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
+
+    lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
+    rho = candidate_inv_depths(lo, hi, n_samples)  # (n, B, H, W)
+    if patch_depth == "centre":
+        Kinv = torch.linalg.inv(Km)
+        ray_off = {(dy, dx): (Kinv[:, :, 0] * dx + Kinv[:, :, 1] * dy).view(B, 1, 1, 3) for dy, dx in _OFFSETS}
+
+    best = torch.full((B, H, W), -float("inf"), dtype=dtype, device=dev)
+    best_rho = mu.clone()
+    all_valid = torch.ones(B, H, W, dtype=torch.bool, device=dev)
+    for k in range(n_samples):
+        rho_k = rho[k]
+        X = geometry.backproject(rho_k, Km)
+        if patch_depth == "per_pixel":
+            warped, valid = _warp(I_f, X, T, Km)
+            f_patch = [(_shift(warped, dy, dx, 0.0), _shift(valid, dy, dx, False)) for dy, dx in _OFFSETS]
+        else:
+            f_patch = [_warp(I_f, X + ray_off[o] / rho_k[..., None], T, Km) for o in _OFFSETS]
+        s_b = sum(v for v, _ in f_patch)
+        s_bb = sum(v * v for v, _ in f_patch)
+        s_ab = sum(p * v for p, (v, _) in zip(kf_patch, f_patch))
+        valid_k = border.clone()
+        for _, ok in f_patch:
+            valid_k &= ok
+        ncc_k = _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean, var_floor)
+        ncc_k = torch.where(valid_k, ncc_k, torch.full_like(ncc_k, -float("inf")))
+        better = ncc_k > best
+        best = torch.where(better, ncc_k, best)
+        best_rho = torch.where(better, rho_k, best_rho)
+        all_valid &= valid_k
+
+    any_valid = torch.isfinite(best)
+    has = any_valid & textured & border & (best >= ncc_threshold)
+    if require_full_range:
+        has &= all_valid
+    tau2 = tau2_one_pixel(
+        mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma
+    )
+    measurement = torch.where(has, best_rho, mu)
+    best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
+    return DepthSearchResult(measurement, has, best_ncc, tau2)
