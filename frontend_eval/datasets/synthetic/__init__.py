@@ -1,0 +1,138 @@
+"""Synthetic sequences with exact ground truth, rendered by ray casting analytic primitives, written in the real
+dataset layouts so that the ordinary readers load them unchanged.
+
+``generate(scene, out, frames, seed)`` renders and writes one sequence and returns its folder:
+
+- ``street``: KITTI odometry layout, 128x416 by default, KITTI-like intrinsics scaled to that size.
+  ``OUT/sequences/NAME/{image_2 (RGB), image_0 (gray of the same camera)}/NNNNNN.png``, ``calib.txt``,
+  ``times.txt`` (0.1 s a frame), ``OUT/poses/NAME.txt`` (camera-to-world 3x4 rows, first pose identity, KITTI
+  camera convention x right, y down, z forward). calib.txt: P0 = P2 = [K | 0] are the one rendered camera;
+  P1 = P3 = [K | (-fx * 0.54, 0, 0)] describe a stereo partner with KITTI's 0.54 m baseline that is *not*
+  rendered (no image_1 / image_3); Tr is the identity. Ground truth next to them: ``depth_gt/`` (uint16 =
+  round(z * 256), 0 = sky or beyond the uint16 range, 255.99 m), ``semantic_gt/`` (uint8 Cityscapes trainIds), ``dynamic_gt/``
+  (uint8, 255 on independently moving cars), ``exposure_gt.txt`` (a_i b_i), ``dynamic_objects_gt.json`` (per
+  frame object-to-world poses of the moving cars) and ``synthetic.json`` (generator settings, ground plane).
+- ``room``: ScanNet export layout in ``OUT/NAME``, 240x320 by default, ScanNet-like intrinsics:
+  ``color/N.jpg`` (JPEG quality 95), ``depth/N.png`` (uint16 mm), ``pose/N.txt`` (4x4 camera-to-world, z-up
+  world), ``intrinsic/intrinsic_{color,depth}.txt`` (same K: depth is rendered on the colour grid),
+  ``label-filt/N.png`` (uint16 NYU40 ids directly, not raw ScanNet ids), ``exposure_gt.txt``, ``synthetic.json``.
+
+Images follow I = clip(a_i * radiance + b_i + noise) quantised to 8 bits, with smooth a_i in [0.85, 1.15],
+b_i in [-0.05, 0.05] and Gaussian noise of std 1.5/255. Depth is camera-frame z, exact to the quantisation.
+Deterministic by seed (see ``camera.stream``); a shorter sequence is a prefix of a longer one with the same seed.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ...labels import CITYSCAPES_ID
+from .camera import Exposure, apply_sensor, kitti_intrinsics, scannet_intrinsics, stream
+from .render import Renderer
+from .room import RoomScene
+from .street import CAM_HEIGHT, StreetScene, sky_color
+from .texture import TextureBank
+from .writers import FrameRecord, KittiWriter, ScanNetWriter
+
+SCENES = ("street", "room")
+DEFAULT_SIZE = {"street": (128, 416), "room": (240, 320)}
+NOISE_SIGMA = 1.5 / 255.0
+
+# Render world (y down) -> written room world (z up): x' = x, y' = z, z' = -y.
+_Y_DOWN_TO_Z_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
+
+__all__ = ["DEFAULT_SIZE", "SCENES", "generate"]
+
+
+def _pose(R: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """4x4 camera-to-world of rotation R and centre c."""
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, c
+    return T
+
+
+class _Job:
+    """Everything needed to render and write any frame of one sequence (rebuilt identically in each worker)."""
+
+    def __init__(self, scene: str, out: Path, name: str, frames: int, seed: int, h: int, w: int, create: bool):
+        self.scene, self.seed = scene, seed
+        self.textures = TextureBank(stream(seed, "textures"))
+        self.exposure = Exposure(stream(seed, "exposure"))
+        if scene == "street":
+            self.K = kitti_intrinsics(h, w)
+            self.sc = StreetScene(seed, frames)
+            self.renderer = Renderer(self.K, h, w, self.textures, lambda d: sky_color(d, self.textures),
+                                     CITYSCAPES_ID["sky"], light_dir=np.array([0.45, -0.8, 0.35]))
+            self.writer = KittiWriter(out, name, self.K, create=create)
+            self.world = np.linalg.inv(_pose(*self.sc.camera(0)))  # KITTI: world = camera 0
+        else:
+            self.K = scannet_intrinsics(h, w)
+            self.sc = RoomScene(seed, frames)
+            self.renderer = Renderer(self.K, h, w, self.textures, lambda d: np.zeros((len(d), 3), np.float32),
+                                     0, light_dir=np.array([0.3, -1.0, 0.2]), ambient=0.72)
+            self.writer = ScanNetWriter(out, name, self.K, create=create)
+            self.world = _Y_DOWN_TO_Z_UP
+
+    def frame(self, i: int) -> FrameRecord:
+        """Render frame i, write its images, return its pose, exposure and moving objects."""
+        R, c = self.sc.camera(i)
+        r = self.renderer.render(self.sc.primitives(i), R, c)
+        a, b = self.exposure(i)
+        self.writer.write_frame(i, apply_sensor(r.color, a, b, NOISE_SIGMA, stream(self.seed, "sensor", i)), r)
+        objects = []
+        if self.scene == "street":
+            objects = [(car.obj_id, self.world @ _pose(Rc, cc), car.dims) for car, Rc, cc in self.sc.moving(i)]
+        return FrameRecord(self.world @ _pose(R, c), (a, b), objects)
+
+
+def _worker(args: tuple) -> list[FrameRecord]:
+    """Worker process: render and write the frames ``indices`` of a sequence."""
+    scene, out, name, frames, seed, h, w, indices = args
+    cv2.setNumThreads(1)
+    job = _Job(scene, out, name, frames, seed, h, w, create=False)
+    return [job.frame(i) for i in indices]
+
+
+def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | None = None, width: int | None = None,
+             name: str | None = None, workers: int | None = None) -> Path:
+    """Render ``frames`` frames of ``scene`` ('street' or 'room') with ``seed`` into ``out``; return the sequence folder.
+
+    ``workers`` > 1 renders frames in that many spawned processes (the output is byte-identical; a script using it
+    needs the usual ``if __name__ == "__main__":`` guard). Default 1: no subprocesses.
+    """
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r} (use one of {', '.join(SCENES)})")
+    if int(frames) < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    frames, seed = int(frames), int(seed)
+    h0, w0 = DEFAULT_SIZE[scene]
+    h, w = int(height or h0), int(width or w0)
+    name = name or f"{scene}_s{seed}"
+    out = Path(out)
+    workers = 1 if workers is None else max(1, int(workers))
+    job = _Job(scene, out, name, frames, seed, h, w, create=True)
+    if workers == 1:
+        records = [job.frame(i) for i in range(frames)]
+    else:
+        parts = [list(range(k, frames, workers)) for k in range(workers)]
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            results = list(pool.map(_worker, [(scene, out, name, frames, seed, h, w, idx) for idx in parts]))
+        records = [None] * frames
+        for idx, recs in zip(parts, results):
+            for i, rec in zip(idx, recs):
+                records[i] = rec
+    meta = {"generator": "frontend_eval.datasets.synthetic", "scene": scene, "seed": seed, "frames": frames,
+            "height": h, "width": w, "noise_sigma": NOISE_SIGMA}
+    if scene == "street":
+        meta.update(camera_height=CAM_HEIGHT, ground_plane={"normal": [0.0, -1.0, 0.0], "point": [0.0, CAM_HEIGHT, 0.0],
+                                                             "frame": "the poses' world frame (= camera 0)"})
+    else:
+        meta.update(room_size_m=[job.sc.W, job.sc.D, job.sc.H], floor_plane={"normal": [0.0, 0.0, 1.0],
+                                                                              "point": [0.0, 0.0, 0.0]})
+    return job.writer.finish(records, meta)
