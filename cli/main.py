@@ -11,6 +11,7 @@ from frontend_eval import __version__
 from .evaluate_cmd import evaluate
 from .info_cmd import info
 from .synth_cmd import synth
+from .track_cmd import track
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -28,6 +29,7 @@ def main() -> None:
 main.add_command(info)
 main.add_command(synth)
 main.add_command(evaluate)
+main.add_command(track)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -122,3 +122,49 @@ def to_dict(obj) -> dict:
 def dump_yaml(obj) -> str:
     """The fully resolved configuration as YAML text."""
     return yaml.safe_dump(to_dict(obj), sort_keys=False)
+
+
+def _field_comments(cls) -> dict[str, str]:
+    """The trailing '# ...' comment of each field in a dataclass's source (its one-line documentation)."""
+    import inspect
+    import re
+
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    out = {}
+    pending: str | None = None
+    for line in src.splitlines():
+        m = re.match(r"\s+(\w+)\s*:\s*[^=#]+(?:=[^#]*)?#\s*(.*)$", line)
+        if m and not line.strip().startswith("#"):
+            out[m.group(1)] = m.group(2).strip()
+            pending = m.group(1)
+            continue
+        cont = re.match(r"\s+#\s+(.*)$", line)
+        if cont and pending:
+            out[pending] += " " + cont.group(1).strip()
+        else:
+            pending = None
+    return out
+
+
+def annotated_yaml(obj, indent: int = 0) -> str:
+    """A dataclass as YAML with each field's source comment (meaning and unit) after its value."""
+    lines = []
+    comments = _field_comments(type(obj))
+    pad = "  " * indent
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        c = comments.get(f.name, "")
+        if dataclasses.is_dataclass(v):
+            doc = (type(v).__doc__ or "").strip().splitlines()[0] if type(v).__doc__ else ""
+            lines.append(f"{pad}{f.name}:" + (f"  # {doc}" if doc else ""))
+            lines.append(annotated_yaml(v, indent + 1))
+            continue
+        text = yaml.safe_dump(list(v) if isinstance(v, tuple) else v, default_flow_style=True, width=1000).strip()
+        if text.endswith("\n..."):
+            text = text[:-4].strip()
+        text = text.removesuffix("...").strip()
+        lines.append(f"{pad}{f.name}: {text}" + (f"  # {c}" if c else ""))
+    return "\n".join(lines)

@@ -166,6 +166,22 @@ def invert_pose(T: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def orthonormalize_pose(T: torch.Tensor) -> torch.Tensor:
+    """Nearest rigid transform: R <- U diag(1, 1, det(U V^T)) V^T from the SVD of R, t kept: (...,4,4) -> (...,4,4).
+
+    Composing poses (e.g. the constant-motion model T_{i-1} T_{i-2}^-1 T_{i-1}) with the transpose as inverse
+    amplifies any non-orthonormality geometrically; projecting back onto SE(3) after each composition stops it."""
+    _check_mat(T, 4, "orthonormalize_pose")
+    U, _, Vh = torch.linalg.svd(T[..., :3, :3])
+    d = torch.det(U @ Vh)
+    D = torch.ones(T.shape[:-2] + (3,), dtype=T.dtype, device=T.device)
+    D[..., 2] = d
+    out = T.clone()
+    out[..., :3, :3] = U @ (D[..., :, None] * Vh)
+    out[..., 3, :] = torch.tensor([0, 0, 0, 1], dtype=T.dtype, device=T.device)
+    return out
+
+
 def pixel_grid(H: int, W: int, device=None, dtype=None) -> torch.Tensor:
     """Pixel coordinates p = (u, v), centres at integers: -> (H,W,2)."""
     dtype = dtype or torch.get_default_dtype()

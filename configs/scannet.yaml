@@ -1,0 +1,82 @@
+# scannet.yaml: ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess.
+# Each key is named after the paper's symbol where there is one; the comment gives its meaning and unit.
+# Unknown keys are rejected by name. Regenerate with: python -m frontend_eval.config
+dataset:  # How sequences are read.
+  kind: null  # kitti_odometry | kitti_raw | scannet | tum; None = detect from the folder
+  height: 240  # working image height, px (None = the kind's default: KITTI 128, ScanNet 240)
+  width: 320  # working image width, px (None = the kind's default: KITTI 416, ScanNet 320)
+frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
+  keyframe:  # Keyframe insertion (paper §IV-A) and keyframe criteria (§IV-E).
+    sigma0_ratio: 0.1  # sigma0 = sigma0_ratio * mu0: prior std of inverse depth as a fraction of the prediction, -
+    alpha0_plus_beta0: 10.0  # alpha0 + beta0: Beta prior pseudo-count (its mean alpha0/(alpha0+beta0) = mask), -
+    mask_eps: 0.001  # the mask is clipped to [eps, 1 - eps] so that alpha0, beta0 > 0, probability
+    max_frames: 10  # N: insert a keyframe once this many frames were tracked against the current one, frames
+    min_valid_ratio: 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
+  tracking:  # Settings of the direct image alignment (defaults after DSO / LSD-SLAM, see design/references.md).
+    pyramid_levels: 4  # number of pyramid levels (level 0 = full resolution), -
+    iterations: [20, 20, 15, 10]  # max iterations per level, coarse -> fine, one per level, -
+    huber_delta: 0.03529411764705882  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
+    w_affine: 0.0001  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
+    solver: gn  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
+    lm_lambda0: 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
+    min_valid_ratio: 0.1  # fail below this |V| / (#pixels with valid depth) at level 0, fraction
+    step_tol: 1.0e-05  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
+    rel_cost_tol: 1.0e-06  # converged when an accepted step lowers the cost by less than this fraction
+    min_z: 0.001  # points closer than this in front of the current camera are excluded, depth units (m)
+    max_translation_jump: 0.5  # fail if |t - t_init| exceeds this times the keyframe median depth, -
+    max_rotation_jump_deg: 30.0  # fail if the rotation moves further than this from the guess, degrees
+    max_cost_increase: 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
+    accumulate_float64: true  # accumulate the normal equations in float64, -
+  constant_motion: false  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
+  depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
+    n_samples: 16  # inverse-depth candidates over mu +- n_sigma * sigma, count
+    n_sigma: 2.0  # half-width of the search range in sigma, -
+    ncc_threshold: 0.5  # best NCC below this gives no measurement (REMODE: 0.5), -
+    min_patch_std: 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no measurement, [0,1]
+    patch_depth: per_pixel  # 'per_pixel': every patch pixel takes the same step of its own range (the paper's "whole patch discretised together"); 'centre': the centre's depth (9x slower), -
+    min_inv_depth: 0.001  # lower clamp of the search range, 1/m
+    tau_lambda_px: 1.0  # tau_lambda: assumed one-pixel matching std along the epipolar line, px
+  posterior:  # Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernandez).
+    inv_depth_range: 4.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
+    min_sigma2: 1.0e-12  # floor of the posterior variance, (1/m)^2
+  semantics:  # Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion).
+    min_inlier_prob: 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
+predictor:  # Error levels of the predictors that have any.
+  simulated:  # Error levels of the simulated CNN; every one set to its 'perfect' value gives the ground truth back.
+    seed: 0  # base seed; draws depend only on (seed, sequence name, frame index) inverse depth
+    scale_sigma: 0.1  # std of the log of the per-keyframe global scale (log-normal), log units
+    lowfreq_amplitude: 0.05  # std of the log of the smooth multiplicative error field, log units
+    lowfreq_cells: 4  # coarse noise grid cells along the image height (wavelength ~ H/cells), cells
+    edge_blur_px: 1.5  # Gaussian sigma of the inverse-depth blur across depth discontinuities, px
+    far_depth_m: 80.0  # depth given to sky / no-depth pixels (inverse depth 1/far_depth_m), m
+    discontinuity_ratio: 1.15  # inverse-depth max/min over a 3x3 window that marks a discontinuity, ratio
+    discontinuity_min_jump: 0.005  # and the least inverse-depth jump across it, 1/m outlier mask (expected inlier probability)
+    static_mask_value: 0.95  # inlier probability of ordinary static pixels, probability
+    dynamic_mask_value: 0.1  # inlier probability on detected moving objects, probability
+    dynamic_miss_rate: 0.1  # chance a moving object (connected part of dynamic_gt) is missed, probability
+    dynamic_jitter_px: 1  # random erosion/dilation of each detected object's outline, up to px
+    boundary_mask_value: 0.4  # inlier probability on occlusion boundaries (depth discontinuities), prob.
+    boundary_width_px: 2.0  # dilation radius of the occlusion boundaries, px
+    thin_mask_value: 0.3  # inlier probability on thin structures (thin classes, lane markings), prob.
+    thin_classes: [pole, traffic sign, traffic light]  # class names treated as thin
+    lane_classes: [road]  # classes on which thin bright texture counts as lane marking
+    lane_tophat: 0.12  # white top-hat (7 px disc) of gray above which a road pixel is a marking, 0..1 (0 = off)
+    mask_blur_px: 1.0  # Gaussian smoothing of the mask (a CNN's smooth output), px
+    mask_noise: 0.05  # std of the additive smooth mask noise, probability units
+    mask_noise_px: 3.0  # correlation length of the mask noise, px semantics
+    semantic_strength: 4.5  # logit margin of the true class over unrelated classes, nats
+    semantic_confusion: 0.5  # share of the margin given to plausibly confusable classes, fraction
+    semantic_noise: 1.0  # std of the smooth per-class logit noise, nats
+    semantic_noise_px: 4.0  # correlation length of the logit noise, px
+    semantic_blur_px: 1.0  # blur of the one-hot labels (soft class boundaries), px
+  sensor:  # How sensor depth becomes a prior.
+    hole_mask_value: 0.3  # inlier probability of filled holes, probability
+    edge_mask_value: 0.5  # inlier probability on depth discontinuities, probability
+    edge_width_px: 1.0  # dilation radius of the depth discontinuities, px
+    discontinuity_ratio: 1.15  # inverse-depth max/min over a 3x3 window that marks a discontinuity, ratio
+    discontinuity_min_jump: 0.02  # and the least inverse-depth jump across it, 1/m
+    empty_depth_m: 10.0  # depth given to a frame with no measurement at all, m
+evaluation:  # The snippet protocol.
+  snippet_length: 30  # frames per snippet (KITTI odometry: 5, SfMLearner; ScanNet: 30), frames
+  snippet_stride: null  # frames between snippet starts (None: 1 for L <= 5, else L, non-overlapping)
+  batch_size: 8  # snippets run through the front-end in one batched call, count

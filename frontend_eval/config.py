@@ -1,0 +1,149 @@
+"""The tool's configuration: dataset, front-end (paper symbols), predictor error levels, evaluation protocol.
+
+``load_config(path)`` reads a YAML file over the defaults; an unknown key anywhere is rejected by its dotted name.
+``configs/kitti.yaml``, ``configs/scannet.yaml`` and ``configs/synthetic.yaml`` hold the presets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .configio import dump_yaml, from_dict, load_yaml
+from .errors import ConfigError
+from .frontend.params import FrontendParams
+from .predictors.sensor import SensorPredictorParams
+from .predictors.simulated import SimulatedPredictorParams
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+PRESETS = ("kitti", "scannet", "synthetic")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How sequences are read."""
+
+    kind: str | None = None  # kitti_odometry | kitti_raw | scannet | tum; None = detect from the folder
+    height: int | None = None  # working image height, px (None = the kind's default: KITTI 128, ScanNet 240)
+    width: int | None = None  # working image width, px (None = the kind's default: KITTI 416, ScanNet 320)
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    """Error levels of the predictors that have any."""
+
+    simulated: SimulatedPredictorParams = field(default_factory=SimulatedPredictorParams)
+    sensor: SensorPredictorParams = field(default_factory=SensorPredictorParams)
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """The snippet protocol."""
+
+    snippet_length: int = 5  # frames per snippet (KITTI odometry: 5, SfMLearner; ScanNet: 30), frames
+    snippet_stride: int | None = None  # frames between snippet starts (None: 1 for L <= 5, else L, non-overlapping)
+    batch_size: int = 16  # snippets run through the front-end in one batched call, count
+
+    def __post_init__(self):
+        if self.snippet_length < 2:
+            raise ValueError(f"snippet_length must be >= 2, got {self.snippet_length}")
+        if self.snippet_stride is not None and self.snippet_stride < 1:
+            raise ValueError(f"snippet_stride must be >= 1, got {self.snippet_stride}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a run needs besides its command-line choices (data, setting, predictor, device)."""
+
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    frontend: FrontendParams = field(default_factory=FrontendParams)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+
+
+def config_from_dict(data: dict, source: str = "config") -> Config:
+    """A Config from a nested mapping over the defaults (unknown keys -> ConfigError by dotted name)."""
+    return from_dict(Config, data, source=source)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Read a YAML config file (a path, or a preset name: kitti, scannet, synthetic); None gives the defaults."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    if not p.exists() and str(path) in PRESETS:
+        p = CONFIG_DIR / f"{path}.yaml"
+        if not p.is_file():
+            raise ConfigError(f"{p}: preset config not found (is the repository's configs/ folder there?)")
+    return config_from_dict(load_yaml(p), source=str(p))
+
+
+def default_config_for(kind: str) -> Config:
+    """The preset for a dataset kind when the user gives no --config (ScanNet/TUM: scannet, else kitti)."""
+    name = "scannet" if kind in ("scannet", "tum") else "kitti"
+    p = CONFIG_DIR / f"{name}.yaml"
+    return load_config(p) if p.is_file() else Config()
+
+
+def dump_config(cfg: Config) -> str:
+    """The fully resolved configuration as YAML."""
+    return dump_yaml(cfg)
+
+
+# The presets in configs/*.yaml are these overrides of the defaults, written with every field's meaning and unit
+# by ``python -m frontend_eval.config`` (a test checks the files and this table agree).
+PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
+    "kitti": (
+        "KITTI odometry / KITTI raw: 128x416 like SfMLearner, 5-frame snippets (Zhou ATE), constant-motion guess.",
+        {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}},
+    ),
+    "scannet": (
+        "ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess.",
+        {
+            "dataset": {"height": 240, "width": 320},
+            "frontend": {"constant_motion": False, "posterior": {"inv_depth_range": 4.0}},
+            "evaluation": {"snippet_length": 30, "batch_size": 8},
+        },
+    ),
+    "synthetic": (
+        "Synthetic street sequences from `frontend-eval synth` (KITTI layout): the KITTI preset.",
+        {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}},
+    ),
+}
+
+
+def preset(name: str) -> Config:
+    """The preset configuration ``name`` built from PRESET_OVERRIDES."""
+    if name not in PRESET_OVERRIDES:
+        raise ConfigError(f"unknown preset {name!r} (valid: {', '.join(PRESET_OVERRIDES)})")
+    return config_from_dict(PRESET_OVERRIDES[name][1], source=f"preset {name}")
+
+
+def preset_yaml(name: str) -> str:
+    """The text of configs/<name>.yaml."""
+    from .configio import annotated_yaml
+
+    title = PRESET_OVERRIDES[name][0]
+    head = (f"# {name}.yaml: {title}\n"
+            "# Each key is named after the paper's symbol where there is one; the comment gives its meaning and unit.\n"
+            "# Unknown keys are rejected by name. Regenerate with: python -m frontend_eval.config\n")
+    return head + annotated_yaml(preset(name)) + "\n"
+
+
+def write_presets(folder: str | Path = CONFIG_DIR) -> list[Path]:
+    """Write every preset to ``folder``/<name>.yaml."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for name in PRESET_OVERRIDES:
+        p = folder / f"{name}.yaml"
+        p.write_text(preset_yaml(name))
+        out.append(p)
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for p in write_presets():
+        print(f"wrote {p}")

@@ -1,0 +1,79 @@
+"""Parameters of the front-end, named after the paper's symbols, each with its unit (loaded from configs/*.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .tracking import TrackingParams
+
+
+@dataclass(frozen=True)
+class KeyframeParams:
+    """Keyframe insertion (paper §IV-A) and keyframe criteria (§IV-E)."""
+
+    sigma0_ratio: float = 0.1  # sigma0 = sigma0_ratio * mu0: prior std of inverse depth as a fraction of the prediction, -
+    alpha0_plus_beta0: float = 10.0  # alpha0 + beta0: Beta prior pseudo-count (its mean alpha0/(alpha0+beta0) = mask), -
+    mask_eps: float = 1e-3  # the mask is clipped to [eps, 1 - eps] so that alpha0, beta0 > 0, probability
+    max_frames: int = 10  # N: insert a keyframe once this many frames were tracked against the current one, frames
+    min_valid_ratio: float = 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
+
+    def __post_init__(self):
+        if not self.sigma0_ratio > 0:
+            raise ValueError(f"sigma0_ratio must be > 0, got {self.sigma0_ratio}")
+        if not self.alpha0_plus_beta0 > 0:
+            raise ValueError(f"alpha0_plus_beta0 must be > 0, got {self.alpha0_plus_beta0}")
+        if self.max_frames < 1:
+            raise ValueError(f"max_frames must be >= 1, got {self.max_frames}")
+        if not 0 <= self.min_valid_ratio <= 1:
+            raise ValueError(f"min_valid_ratio must be in [0, 1], got {self.min_valid_ratio}")
+
+
+@dataclass(frozen=True)
+class DepthSearchParams:
+    """Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC."""
+
+    n_samples: int = 16  # inverse-depth candidates over mu +- n_sigma * sigma, count
+    n_sigma: float = 2.0  # half-width of the search range in sigma, -
+    ncc_threshold: float = 0.5  # best NCC below this gives no measurement (REMODE: 0.5), -
+    min_patch_std: float = 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no measurement, [0,1]
+    patch_depth: str = "per_pixel"  # 'per_pixel': every patch pixel takes the same step of its own range (the paper's
+    #                                 "whole patch discretised together"); 'centre': the centre's depth (9x slower), -
+    min_inv_depth: float = 1e-3  # lower clamp of the search range, 1/m
+    tau_lambda_px: float = 1.0  # tau_lambda: assumed one-pixel matching std along the epipolar line, px
+
+    def __post_init__(self):
+        if self.n_samples < 2:
+            raise ValueError(f"n_samples must be >= 2, got {self.n_samples}")
+        if self.patch_depth not in ("centre", "per_pixel"):
+            raise ValueError(f"patch_depth must be 'centre' or 'per_pixel', got {self.patch_depth!r}")
+
+
+@dataclass(frozen=True)
+class PosteriorParams:
+    """Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernandez)."""
+
+    inv_depth_range: float = 2.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
+    min_sigma2: float = 1e-12  # floor of the posterior variance, (1/m)^2
+
+    def __post_init__(self):
+        if not self.inv_depth_range > 0:
+            raise ValueError(f"inv_depth_range must be > 0, got {self.inv_depth_range}")
+
+
+@dataclass(frozen=True)
+class SemanticParams:
+    """Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion)."""
+
+    min_inlier_prob: float = 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
+
+
+@dataclass(frozen=True)
+class FrontendParams:
+    """Everything Algorithm 1 needs besides the setting and the predictor."""
+
+    keyframe: KeyframeParams = field(default_factory=KeyframeParams)
+    tracking: TrackingParams = field(default_factory=TrackingParams)
+    constant_motion: bool = True  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
+    depth_search: DepthSearchParams = field(default_factory=DepthSearchParams)
+    posterior: PosteriorParams = field(default_factory=PosteriorParams)
+    semantics: SemanticParams = field(default_factory=SemanticParams)

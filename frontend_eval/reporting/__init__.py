@@ -1,0 +1,1 @@
+"""Reporting: point clouds, tables and plots."""
