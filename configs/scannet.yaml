@@ -27,7 +27,11 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     max_rotation_jump_deg: 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
     accumulate_float64: true  # accumulate the normal equations in float64, -
+    min_affine_gain: 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
+    max_affine_gain: 4.0  # fail if the affine gain a ends above this, -
+    min_image_std: 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
   constant_motion: false  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
+  initial_forward_guesses: [0.02, 0.05, 0.1]  # extra starts for a frame with no motion history: forward moves of these fractions of the median depth ([] = none), -
   depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
     n_samples: 16  # inverse-depth candidates over mu +- n_sigma * sigma, count
     n_sigma: 2.0  # half-width of the search range in sigma, -
@@ -39,6 +43,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
   posterior:  # Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernandez).
     inv_depth_range: 4.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: 1.0e-12  # floor of the posterior variance, (1/m)^2
+    failed_match_penalty: true  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -
   semantics:  # Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion).
     min_inlier_prob: 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
 predictor:  # Error levels of the predictors that have any.

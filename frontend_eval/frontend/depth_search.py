@@ -36,12 +36,14 @@ _N_PATCH = float(len(_OFFSETS))
 
 class DepthSearchResult(NamedTuple):
     """Depth search output, each (B, H, W): measurement x (1/m; = μ where none), has_measurement (bool),
-    best_ncc (NaN where no candidate was valid), tau2 (τ² of x, (1/m)², from tau2_one_pixel)."""
+    best_ncc (NaN where no candidate was valid), tau2 (τ² of x, (1/m)², from tau2_one_pixel), failed_match (bool:
+    a textured patch that projects into the frame but matches nowhere in μ ± 2σ: evidence of an outlier)."""
 
     measurement: Tensor
     has_measurement: Tensor
     best_ncc: Tensor
     tau2: Tensor
+    failed_match: Tensor | None = None
 
 
 def _shift(x: Tensor, dy: int, dx: int, fill) -> Tensor:
@@ -178,4 +180,5 @@ def discrete_depth_search(
     )
     measurement = torch.where(has, best_rho, mu)
     best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
-    return DepthSearchResult(measurement, has, best_ncc, tau2)
+    failed_match = any_valid & textured & border & (best < ncc_threshold)
+    return DepthSearchResult(measurement, has, best_ncc, tau2, failed_match)

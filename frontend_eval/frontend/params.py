@@ -54,6 +54,7 @@ class PosteriorParams:
 
     inv_depth_range: float = 2.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: float = 1e-12  # floor of the posterior variance, (1/m)^2
+    failed_match_penalty: bool = True  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -
 
     def __post_init__(self):
         if not self.inv_depth_range > 0:
@@ -74,6 +75,8 @@ class FrontendParams:
     keyframe: KeyframeParams = field(default_factory=KeyframeParams)
     tracking: TrackingParams = field(default_factory=TrackingParams)
     constant_motion: bool = True  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
+    initial_forward_guesses: tuple[float, ...] = (0.02, 0.05, 0.1)  # extra starts for a frame with no motion
+    #                                 history: forward moves of these fractions of the median depth ([] = none), -
     depth_search: DepthSearchParams = field(default_factory=DepthSearchParams)
     posterior: PosteriorParams = field(default_factory=PosteriorParams)
     semantics: SemanticParams = field(default_factory=SemanticParams)

@@ -133,6 +133,35 @@ def _argmax_labels(probs: Tensor | None, b: int) -> np.ndarray | None:
     return None if probs is None else probs[b].argmax(0).to(torch.uint8).cpu().numpy()
 
 
+def _track_multistart(I_f, I_kf, mu, K, weights, T_init, ab, tp, forward_guesses):
+    """Track from several initial guesses at once and keep, per element, the usable result of lowest cost.
+
+    For a frame with no motion history (the first tracked frame of a snippet) the guesses are the given one and
+    translations along the keyframe's optical axis of f x median scene depth for each f in ``forward_guesses``
+    (like DSO's multiple motion guesses): a forward-moving camera is otherwise often caught in a local minimum."""
+    B = I_f.shape[0]
+    ok = (mu > 0) & torch.isfinite(mu)
+    med = torch.stack([(1.0 / mu[b][ok[b]]).median() if bool(ok[b].any()) else mu.new_tensor(1.0) for b in range(B)])
+    guesses = [T_init]
+    for f in forward_guesses:
+        T = T_init.clone()
+        T[:, 2, 3] = T[:, 2, 3] - f * med  # X_f = X_kf - t: the camera moved forward by f * median depth
+        guesses.append(T)
+    C = len(guesses)
+    rep = lambda x: None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))  # noqa: E731
+    res = track(rep(I_f), rep(I_kf), rep(mu), rep(K), weights=rep(weights), T_f_kf_init=torch.cat(guesses),
+                ab_init=rep(ab), params=tp)
+    cost = torch.where(res.failed, torch.full_like(res.cost, float("inf")), res.cost).view(C, B)
+    pick = cost.argmin(0)  # (B,)
+    sel = pick * B + torch.arange(B, device=pick.device)
+    return type(res)(
+        T_f_kf=res.T_f_kf[sel], a=res.a[sel], b=res.b[sel], valid_ratio=res.valid_ratio[sel],
+        n_valid=res.n_valid[sel], photometric_error=res.photometric_error[sel], cost=res.cost[sel],
+        iterations=res.iterations.view(C, B).sum(0), failed=res.failed[sel],
+        reasons=[res.reasons[int(j)] for j in sel],
+    )
+
+
 def run_snippets(
     sequences: Sequence | list[Sequence],
     windows: list[np.ndarray],
@@ -229,7 +258,12 @@ def run_snippets(
             T_guess = T_prev
         T_f_kf_init = (G.invert_pose(T_guess) @ T_w_kf).to(dt)
         weights = state.inlier_probability if setting.down_weighting else None
-        res = track(I_f, I_kf, state.mu, K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=ab, params=tp)
+        has_history = params.constant_motion and i >= 2
+        if has_history or not params.initial_forward_guesses:
+            res = track(I_f, I_kf, state.mu, K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=ab, params=tp)
+        else:
+            res = _track_multistart(I_f, I_kf, state.mu, K, weights, T_f_kf_init, ab, tp,
+                                    params.initial_forward_guesses)
         ok = ~res.failed.cpu()
         okd = ok.to(device)
         T_f_kf = torch.where(okd[:, None, None], res.T_f_kf, T_f_kf_init)
@@ -252,7 +286,10 @@ def run_snippets(
                 n_sigma=ds.n_sigma,
             )
             has = search.has_measurement & okd[:, None, None]
+            failed_match = search.failed_match & okd[:, None, None]
             state = update_posterior(state, search.measurement, search.tau2, has, params.posterior.inv_depth_range,
+                                     failed_match=failed_match,
+                                     svo_failed_match_penalty=params.posterior.failed_match_penalty,
                                      min_sigma2=params.posterior.min_sigma2)
 
         since_kf += 1

@@ -53,6 +53,9 @@ class TrackingParams:
     max_rotation_jump_deg: float = 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: float = 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
     accumulate_float64: bool = True  # accumulate the normal equations in float64, -
+    min_affine_gain: float = 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
+    max_affine_gain: float = 4.0  # fail if the affine gain a ends above this, -
+    min_image_std: float = 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
 
     def __post_init__(self):
         if self.pyramid_levels < 1:
@@ -403,6 +406,7 @@ def track(
     R_rel = T[:, :3, :3] @ T0[:, :3, :3].transpose(-1, -2)
     rot_deg = torch.rad2deg(torch.linalg.vector_norm(G.so3_log(R_rel), dim=-1))
 
+    frame_std = I_f.reshape(B, -1).std(dim=1)
     reasons = []
     for i in range(B):
         reasons.append(
@@ -418,7 +422,7 @@ def track(
                 median_depth=float(median_depth[i]),
                 rot_deg=float(rot_deg[i]),
                 params=params,
-            )
+            ) or _frame_failure(float(frame_std[i]), float(ab[i, 0]), params)
         )
     failed = torch.tensor([bool(s) for s in reasons], dtype=torch.bool, device=dev)
     nan = torch.tensor(float("nan"), dtype=dt, device=dev)
@@ -442,6 +446,15 @@ def _median_depth(mu: Tensor, ok: Tensor) -> Tensor:
     """Median keyframe depth 1/μ over valid pixels (NaN where none): (B,H,W) -> (B,)."""
     depth = torch.where(ok, 1.0 / torch.where(ok, mu, torch.ones_like(mu)), torch.full_like(mu, float("nan")))
     return torch.nanmedian(depth.reshape(mu.shape[0], -1), dim=-1).values
+
+
+def _frame_failure(frame_std: float, gain: float, params: TrackingParams) -> str:
+    """Failures that no cost test sees: a frame without texture, or an affine gain that explains the image away."""
+    if frame_std < params.min_image_std:
+        return f"current frame has no texture (intensity std {frame_std:.4f} below {params.min_image_std:g})"
+    if math.isfinite(gain) and not params.min_affine_gain <= gain <= params.max_affine_gain:
+        return f"affine gain a = {gain:.3g} outside [{params.min_affine_gain:g}, {params.max_affine_gain:g}]"
+    return ""
 
 
 def _failure_reason(*, n_depth, init_finite, finite, cost_finite, valid_ratio, cost, cost_init, jump, median_depth, rot_deg,
