@@ -1,16 +1,19 @@
-"""Frames/s of the whole front-end (Algorithm 1: tracking + depth search + posterior update + keyframes) on
-5-frame snippets of a synthetic street at 128x416, per setting and batch size.
+"""Frames/s of the front-end (tracking + depth search + posterior update + keyframes, prediction excluded) on a
+synthetic street at 128x416: single stream (one snippet) and batched (B snippets in one call), per setting.
 
-    python benchmarks/bench_frontend.py [--json] [--batch 1 8 32] [--settings full,none] [--device cpu|cuda] [--threads T]
+    python benchmarks/bench_frontend.py [--json] [--batch 16] [--setting full] [--device cpu|cuda] [--threads 2]
 
-Frames/s counts tracked frames (4 per 5-frame snippet) of all snippets of a batch over the wall time of the
-run_snippets call, predictions included. The paper reports 3-5 Hz with Newton's method in TensorFlow on a GTX 1070.
+Predictions are computed once up front and served from memory, so the figure is the front-end's own. Frames/s
+counts tracked frames (4 per 5-frame snippet) over the wall time of the run_snippets call. With --json:
+{"single_stream_fps", "batched_fps", "batch", "device", "setting", "threads", "peak_rss_mb"}.
+The paper reports 3-5 Hz (Newton's method, TensorFlow, GTX 1070).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -21,48 +24,66 @@ import torch
 from frontend_eval.datasets import open_dataset
 from frontend_eval.datasets.synthetic import generate
 from frontend_eval.frontend.pipeline import run_snippets
-from frontend_eval.frontend.settings import SETTINGS
+from frontend_eval.frontend.settings import get_setting
 from frontend_eval.predictors import make_predictor
+from frontend_eval.predictors.base import Predictor
+
+
+class CachedPredictor(Predictor):
+    """Serves precomputed frame predictions from memory (so the benchmark times the front-end alone)."""
+
+    def __init__(self, inner: Predictor, sequence, indices):
+        self.name = f"cached {inner.name}"
+        self.cache = {int(i): inner.predict_frame(sequence, int(i)) for i in indices}
+
+    def predict_frame(self, sequence, index):
+        return self.cache[int(index)]
+
+
+def timed(seq, windows, predictor, setting, device) -> float:
+    """Wall time of one batched run_snippets call (CUDA synchronised)."""
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    run_snippets(seq, windows, predictor, setting, device=device)
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 8, 32])
-    ap.add_argument("--settings", default="full,none")
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--setting", default="full")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=2, help="single-stream snippets timed (the median is kept)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads)
+    setting = get_setting(args.setting)
     with tempfile.TemporaryDirectory() as tmp:
-        n = max(args.batch) + 4
+        n = args.batch + 4
         generate("street", Path(tmp), frames=n, seed=11)
         seq = open_dataset(tmp).sequence("street_s11")
-        predictor = make_predictor("simulated", seq)
-        rows = []
-        run_snippets(seq, [np.arange(0, 5)], predictor, SETTINGS["full"], device=args.device)  # warm-up
-        for name in args.settings.split(","):
-            for B in args.batch:
-                windows = [np.arange(s, s + 5) for s in range(B)]
-                if args.device.startswith("cuda"):
-                    torch.cuda.synchronize()
-                t0 = time.perf_counter()
-                results = run_snippets(seq, windows, predictor, SETTINGS[name], device=args.device)
-                if args.device.startswith("cuda"):
-                    torch.cuda.synchronize()
-                dt = time.perf_counter() - t0
-                frames = 4 * B
-                rows.append({"setting": name, "batch": B, "seconds": dt, "frames_per_second": frames / dt,
-                             "failed_snippets": sum(r.failed for r in results)})
-    info = {"device": args.device, "threads": torch.get_num_threads(), "torch": torch.__version__, "rows": rows}
+        predictor = CachedPredictor(make_predictor("simulated", seq), seq, range(n))
+        timed(seq, [np.arange(0, 5)], predictor, setting, args.device)  # warm-up
+        single = sorted(timed(seq, [np.arange(s, s + 5)], predictor, setting, args.device) for s in range(args.repeats))
+        single_fps = 4 / single[len(single) // 2]
+        batched = timed(seq, [np.arange(s, s + 5) for s in range(args.batch)], predictor, setting, args.device)
+        batched_fps = 4 * args.batch / batched
+    peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    out = {"single_stream_fps": single_fps, "batched_fps": batched_fps, "batch": args.batch, "device": args.device,
+           "setting": setting.name, "threads": torch.get_num_threads(), "peak_rss_mb": peak_rss_mb,
+           "torch": torch.__version__}
     if args.json:
-        print(json.dumps(info, indent=2))
+        print(json.dumps(out, indent=2))
         return
-    print(f"front-end on 5-frame snippets, 128x416, device {args.device}, {info['threads']} threads")
-    print(f"{'setting':<8} {'batch':>5} {'seconds':>8} {'frames/s':>9}")
-    for r in rows:
-        print(f"{r['setting']:<8} {r['batch']:>5} {r['seconds']:>8.2f} {r['frames_per_second']:>9.2f}")
+    print(f"front-end ({setting.name}), 5-frame snippets at 128x416, prediction excluded, device {args.device}, "
+          f"{out['threads']} threads")
+    print(f"single stream   {single_fps:8.2f} frames/s")
+    print(f"batched (B={args.batch:<3}) {batched_fps:8.2f} frames/s")
+    print(f"peak RSS        {peak_rss_mb:8.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     failed_match_penalty: true  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -
   semantics:  # Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion).
     min_inlier_prob: 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
+  invalid_prediction: error  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -
 predictor:  # Error levels of the predictors that have any.
   simulated:  # Error levels of the simulated CNN; every one set to its 'perfect' value gives the ground truth back.
     seed: 0  # base seed; draws depend only on (seed, sequence name, frame index) inverse depth

@@ -26,7 +26,12 @@ from .evaluation.ate import se3_ate, sim3_ate
 from .frontend.pipeline import KeyframeMap, SnippetResult, run_snippets
 from .frontend.settings import Setting
 from .predictors.base import Predictor
-from .reporting.pointcloud import class_palette, keyframe_points, select_pixels, write_ply
+from .reporting.pointcloud import (
+    class_palette,
+    keyframe_points,
+    select_pixels,
+    write_ply,
+)
 from .trajectory_io import write_kitti_poses
 
 

@@ -21,12 +21,18 @@ import numpy as np
 import pytest
 
 from frontend_eval.datasets import open_dataset
+from frontend_eval.errors import DataError
 from frontend_eval.evaluation.ate import relative_positions, zhou_ate
 from frontend_eval.evaluation.segmentation import ConfusionMatrix
 from frontend_eval.frontend.params import FrontendParams, KeyframeParams
 from frontend_eval.frontend.pipeline import run_snippets
 from frontend_eval.frontend.settings import SETTINGS
-from frontend_eval.predictors import FramePrediction, Predictor, SimulatedPredictorParams, make_predictor
+from frontend_eval.predictors import (
+    FramePrediction,
+    Predictor,
+    SimulatedPredictorParams,
+    make_predictor,
+)
 
 synthetic = pytest.importorskip("frontend_eval.datasets.synthetic")
 
@@ -275,10 +281,19 @@ class _GarbageDepth(Predictor):
         return FramePrediction(np.full_like(f.inv_depth, self.value), f.inlier_prob, f.class_probs)
 
 
-@pytest.mark.parametrize("value", [float("nan"), 0.0])
-def test_garbage_keyframe_prediction_is_flagged(room, value):
+@pytest.mark.parametrize("value", [float("nan"), 0.0, float("inf")])
+def test_garbage_keyframe_prediction_is_an_error_naming_the_frame(room, value):
     pred = _GarbageDepth(make_predictor("simulated", room), value)
-    (r,) = run_snippets(room, [np.arange(0, 4)], pred, SETTINGS["full"])
+    with pytest.raises(DataError, match=r"garbage.*frame 2 with non-finite or non-positive"):
+        run_snippets(room, [np.arange(2, 6)], pred, SETTINGS["full"])
+
+
+@pytest.mark.parametrize("value", [float("nan"), 0.0])
+def test_garbage_keyframe_prediction_masked_is_counted_and_flagged(room, value):
+    pred = _GarbageDepth(make_predictor("simulated", room), value)
+    params = FrontendParams(invalid_prediction="mask")
+    (r,) = run_snippets(room, [np.arange(0, 4)], pred, SETTINGS["full"], params)
+    assert r.invalid_prediction_pixels >= room.height * room.width  # every pixel of (at least) the first keyframe
     print(f"\n[garbage {value}] failed {r.frame_failed.tolist()} reason {r.failure_reason!r}")
     assert r.failed
     assert r.frame_failed[1:].all()

@@ -27,7 +27,14 @@ from .base import (
     parse_float_row,
     scale_intrinsics,
 )
-from .kitti_odometry import calib_matrix, check_camera, check_size, default_timestamps, pick_camera, read_calib
+from .kitti_odometry import (
+    calib_matrix,
+    check_camera,
+    check_size,
+    default_timestamps,
+    pick_camera,
+    read_calib,
+)
 
 DEFAULT_SIZE = (128, 416)
 EARTH_RADIUS_M = 6378137.0

@@ -16,7 +16,6 @@ import pandas as pd
 from ..errors import DegenerateTrajectoryError
 from .snippets import relative_poses, snippet_windows
 
-
 # ----------------------------------------------------------------------------------------------------------------
 # Input checks
 

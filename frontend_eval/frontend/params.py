@@ -80,3 +80,8 @@ class FrontendParams:
     depth_search: DepthSearchParams = field(default_factory=DepthSearchParams)
     posterior: PosteriorParams = field(default_factory=PosteriorParams)
     semantics: SemanticParams = field(default_factory=SemanticParams)
+    invalid_prediction: str = "error"  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -
+
+    def __post_init__(self):
+        if self.invalid_prediction not in ("error", "mask"):
+            raise ValueError(f"invalid_prediction must be 'error' or 'mask', got {self.invalid_prediction!r}")

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from .. import geometry as G
 from ..datasets.base import Sequence
+from ..errors import DataError
 from ..predictors.base import Prediction, Predictor
 from .depth_filter import update_posterior
 from .depth_search import discrete_depth_search
@@ -70,6 +71,7 @@ class SnippetResult:
     reasons: list  # (L,) failure reason per frame, '' if none
     keyframes: list = field(default_factory=list)  # KeyframeMap, in order
     seconds: float = 0.0  # wall time of the batch this snippet ran in, divided by B
+    invalid_prediction_pixels: int = 0  # keyframe prediction pixels masked out (NaN/inf/<= 0), policy 'mask'
 
     @property
     def start(self) -> int:
@@ -91,21 +93,53 @@ class SnippetResult:
         return int(self.is_keyframe.sum())
 
 
-def _predict(predictor: Predictor, sequences: list[Sequence], indices: list[int]) -> Prediction:
-    """Batched prediction for keyframe ``indices[i]`` of ``sequences[i]`` (grouped by sequence, order kept)."""
+def check_prediction(pred: Prediction, seq: Sequence, indices: list[int], predictor_name: str,
+                     policy: str = "error") -> tuple[Prediction, list[int]]:
+    """Validate a keyframe prediction against its sequence: wrong shape -> DataError naming the frame; NaN/inf or
+    non-positive inverse depth, or a mask outside [0, 1] -> DataError (policy 'error') or those pixels masked out
+    (inverse depth 0, inlier probability 0) and counted (policy 'mask'). Returns (prediction, bad pixels per frame)."""
+    H, W = seq.height, seq.width
+    if tuple(pred.inv_depth.shape[1:]) != (H, W):
+        raise DataError(seq.root, f"predictor {predictor_name} returned {tuple(pred.inv_depth.shape[1:])} for frame "
+                                  f"{indices[0]}, expected the working resolution {(H, W)}")
+    inv, inl = pred.inv_depth, pred.inlier_prob
+    bad = ~torch.isfinite(inv) | (inv <= 0) | ~torch.isfinite(inl) | (inl < 0) | (inl > 1)
+    counts = [int(c) for c in bad.flatten(1).sum(1)]
+    if not any(counts):
+        return pred, counts
+    if policy == "error":
+        b = next(k for k, c in enumerate(counts) if c)
+        raise DataError(seq.root, f"predictor {predictor_name} gave {counts[b]} pixels of frame {indices[b]} with "
+                                  "non-finite or non-positive inverse depth or a mask outside [0, 1] (set "
+                                  "frontend.invalid_prediction: mask to mask them out instead)")
+    inv = torch.where(bad, torch.zeros_like(inv), inv)
+    inl = torch.where(bad, torch.zeros_like(inl), inl)
+    return Prediction(inv, inl, pred.class_probs), counts
+
+
+def _predict(predictor: Predictor, sequences: list[Sequence], indices: list[int],
+             policy: str = "error") -> tuple[Prediction, list[int]]:
+    """Batched, checked prediction for keyframe ``indices[i]`` of ``sequences[i]`` (grouped by sequence, order kept)
+    -> (Prediction, invalid pixels per element)."""
     parts: dict[int, tuple[list[int], Prediction]] = {}
     groups: dict[int, list[int]] = {}
     for pos, seq in enumerate(sequences):
         groups.setdefault(id(seq), []).append(pos)
     for key, positions in groups.items():
         seq = sequences[positions[0]]
-        parts[key] = (positions, predictor.predict(seq, [indices[p] for p in positions]))
+        idx_here = [indices[p] for p in positions]
+        parts[key] = (positions, *check_prediction(predictor.predict(seq, idx_here), seq, idx_here, predictor.name,
+                                                   policy))
     B = len(sequences)
+    invalid = [0] * B
     first = next(iter(parts.values()))[1]
+    for positions, _, counts in parts.values():
+        for p, c in zip(positions, counts):
+            invalid[p] = c
     inv = torch.empty((B,) + tuple(first.inv_depth.shape[1:]), dtype=torch.float32)
     inl = torch.empty_like(inv)
     probs = None if first.class_probs is None else torch.empty((B,) + tuple(first.class_probs.shape[1:]))
-    for positions, pred in parts.values():
+    for positions, pred, _ in parts.values():
         idx = torch.tensor(positions)
         inv[idx] = pred.inv_depth.float()
         inl[idx] = pred.inlier_prob.float()
@@ -113,7 +147,7 @@ def _predict(predictor: Predictor, sequences: list[Sequence], indices: list[int]
             if pred.class_probs is None:
                 raise ValueError("predictor returned class probabilities for some sequences and not others")
             probs[idx] = pred.class_probs.float()
-    return Prediction(inv, inl, probs)
+    return Prediction(inv, inl, probs), invalid
 
 
 def _prior(pred: Prediction, setting: Setting, params: FrontendParams, device) -> DepthState:
@@ -215,7 +249,8 @@ def run_snippets(
 
     # keyframe state
     kf_frame = [0] * B
-    pred = _predict(predictor, seqs, [int(w[0]) for w in windows])
+    policy = params.invalid_prediction
+    pred, invalid_px = _predict(predictor, seqs, [int(w[0]) for w in windows], policy)
     state = _prior(pred, setting, params, device)
     prior_state = state
     prior_mu = pred.inv_depth.to(device)
@@ -300,7 +335,10 @@ def run_snippets(
         sel_idx = [b for b in range(B) if bool(new_kf[b])]
         for b in sel_idx:
             close_keyframe(b)
-        pred_new = _predict(predictor, [seqs[b] for b in sel_idx], [int(windows[b][i]) for b in sel_idx])
+        pred_new, bad_new = _predict(predictor, [seqs[b] for b in sel_idx], [int(windows[b][i]) for b in sel_idx],
+                                     policy)
+        for b, c in zip(sel_idx, bad_new):
+            invalid_px[b] += c
         # scatter the new predictions into full-batch tensors
         full_inv = prior_mu.clone()
         full_inl = torch.ones_like(prior_mu)
@@ -351,5 +389,6 @@ def run_snippets(
             reasons=reasons[b],
             keyframes=keyframes[b],
             seconds=seconds,
+            invalid_prediction_pixels=invalid_px[b],
         ))
     return out

@@ -22,7 +22,17 @@ import numpy as np
 from ...labels import CITYSCAPES_ID as C
 from .camera import SmoothSignal, stream
 from .materials import CarBody, CarCabin, Facade, Noisy, Sign
-from .primitives import Box, Cylinder, Ellipsoid, GroundPlane, Hit, Primitive, rot_x, rot_y, rot_z
+from .primitives import (
+    Box,
+    Cylinder,
+    Ellipsoid,
+    GroundPlane,
+    Hit,
+    Primitive,
+    rot_x,
+    rot_y,
+    rot_z,
+)
 from .texture import TextureBank, box_stripe, mix, pulse_train
 
 CAM_HEIGHT = 1.65
