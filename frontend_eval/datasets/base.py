@@ -146,19 +146,27 @@ class Sequence(abc.ABC):
 
 
 class Dataset(abc.ABC):
-    """A dataset folder: one or more named sequences of one kind."""
+    """A dataset folder: one or more named sequences of one kind, each in its own folder (``folders``, found once
+    by the subclass's __init__); ``_open`` makes the Sequence of one of them."""
 
     kind: str
     root: Path
+    folders: dict[str, Path]
 
     @property
-    @abc.abstractmethod
     def sequence_names(self) -> list[str]:
         """Names of the sequences under the root, sorted."""
+        return sorted(self.folders)
 
-    @abc.abstractmethod
     def sequence(self, name: str) -> Sequence:
         """Open one sequence by name (raises DataError naming the folder when it does not exist)."""
+        if name not in self.folders:
+            raise self._unknown(name)
+        return self._open(name, self.folders[name])
+
+    @abc.abstractmethod
+    def _open(self, name: str, folder: Path) -> Sequence:
+        """The Sequence in ``folder``."""
 
     def sequences(self) -> list[Sequence]:
         return [self.sequence(n) for n in self.sequence_names]
@@ -169,6 +177,21 @@ class Dataset(abc.ABC):
 
 # ----------------------------------------------------------------------------------------------------------------
 # Shared helpers for the readers
+
+
+def existing_folder(root: str | Path) -> Path:
+    """``root`` as a Path; DataError naming it when it is not a folder."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(root, "folder does not exist")
+    return root
+
+
+def self_or_subfolders(root: Path, is_sequence) -> dict[str, Path]:
+    """{root.name: root} when ``is_sequence(root)``, else every direct subfolder for which it holds, by name."""
+    if is_sequence(root):
+        return {root.name: root}
+    return {p.name: p for p in root.iterdir() if p.is_dir() and is_sequence(p)}
 
 
 def scale_intrinsics(K: np.ndarray, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> np.ndarray:

@@ -234,14 +234,8 @@ class KittiOdometryDataset(Dataset):
         self.size = check_size(size)
         self.camera = check_camera(camera)
         self.apply_camera_offset = apply_camera_offset
+        self.folders = {p.name: p for p in (self.root / "sequences").iterdir() if p.is_dir()}
 
-    @property
-    def sequence_names(self) -> list[str]:
-        return sorted(p.name for p in (self.root / "sequences").iterdir() if p.is_dir())
-
-    def sequence(self, name: str) -> KittiOdometrySequence:
-        folder = self.root / "sequences" / str(name)
-        if not folder.is_dir():
-            raise self._unknown(name)
+    def _open(self, name: str, folder: Path) -> KittiOdometrySequence:
         return KittiOdometrySequence(folder, self.root / "poses" / f"{name}.txt", self.size, self.camera,
                                      self.apply_camera_offset)

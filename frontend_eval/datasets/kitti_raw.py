@@ -21,6 +21,7 @@ from .base import (
     Sequence,
     SequenceInfo,
     data_lines,
+    existing_folder,
     image_size,
     load_color_gray,
     numbered_files,
@@ -229,25 +230,16 @@ class KittiRawDataset(Dataset):
     kind = "kitti_raw"
 
     def __init__(self, root: str | Path, size: tuple[int, int] = DEFAULT_SIZE, camera: str | int = "auto"):
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise DataError(self.root, "folder does not exist")
+        self.root = existing_folder(root)
         self.size = check_size(size)
         self.camera = check_camera(camera)
-        self._drives: dict[str, Path] = {}
+        self.folders: dict[str, Path] = {}
         for date in date_folders(self.root):
             for p in date.iterdir():
                 if p.is_dir() and "_drive_" in p.name:
-                    self._drives[p.name] = p
-        if not self._drives:
+                    self.folders[p.name] = p
+        if not self.folders:
             raise DataError(self.root, "not a KITTI raw root: expected DATE/calib_cam_to_cam.txt and DATE/DATE_drive_XXXX_sync/ folders")
 
-    @property
-    def sequence_names(self) -> list[str]:
-        return sorted(self._drives)
-
-    def sequence(self, name: str) -> KittiRawSequence:
-        if name not in self._drives:
-            raise self._unknown(name)
-        folder = self._drives[name]
+    def _open(self, name: str, folder: Path) -> KittiRawSequence:
         return KittiRawSequence(folder, folder.parent, self.size, self.camera)

@@ -18,6 +18,7 @@ from .base import (
     Sequence,
     SequenceInfo,
     data_lines,
+    existing_folder,
     image_size,
     load_color_gray,
     numbered_files,
@@ -26,6 +27,7 @@ from .base import (
     read_label,
     resize_nearest,
     scale_intrinsics,
+    self_or_subfolders,
 )
 from .kitti_odometry import check_size
 
@@ -217,23 +219,12 @@ class ScanNetDataset(Dataset):
     kind = "scannet"
 
     def __init__(self, root: str | Path, size: tuple[int, int] = DEFAULT_SIZE, label_map: str | Path | None = None):
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise DataError(self.root, "folder does not exist")
+        self.root = existing_folder(root)
         self.size = check_size(size)
         self.label_map = label_map
-        if (self.root / "color").is_dir():
-            self._scenes = {self.root.name: self.root}
-        else:
-            self._scenes = {p.name: p for p in self.root.iterdir() if p.is_dir() and (p / "color").is_dir()}
-        if not self._scenes:
+        self.folders = self_or_subfolders(self.root, lambda p: (p / "color").is_dir())
+        if not self.folders:
             raise DataError(self.root, "not a ScanNet folder: expected color/ here or in scene subfolders")
 
-    @property
-    def sequence_names(self) -> list[str]:
-        return sorted(self._scenes)
-
-    def sequence(self, name: str) -> ScanNetSequence:
-        if name not in self._scenes:
-            raise self._unknown(name)
-        return ScanNetSequence(self._scenes[name], self.size, self.label_map)
+    def _open(self, name: str, folder: Path) -> ScanNetSequence:
+        return ScanNetSequence(folder, self.size, self.label_map)

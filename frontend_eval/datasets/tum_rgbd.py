@@ -18,11 +18,13 @@ from .base import (
     Sequence,
     SequenceInfo,
     data_lines,
+    existing_folder,
     image_size,
     load_color_gray,
     parse_float_row,
     read_depth,
     scale_intrinsics,
+    self_or_subfolders,
 )
 from .kitti_odometry import check_size
 
@@ -162,24 +164,13 @@ class TumRgbdDataset(Dataset):
 
     def __init__(self, root: str | Path, size: tuple[int, int] = DEFAULT_SIZE, intrinsics=None,
                  max_difference: float = MAX_DIFFERENCE_S):
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise DataError(self.root, "folder does not exist")
+        self.root = existing_folder(root)
         self.size = check_size(size)
         self.intrinsics = intrinsics
         self.max_difference = float(max_difference)
-        if (self.root / "rgb.txt").is_file():
-            self._seqs = {self.root.name: self.root}
-        else:
-            self._seqs = {p.name: p for p in self.root.iterdir() if p.is_dir() and (p / "rgb.txt").is_file()}
-        if not self._seqs:
+        self.folders = self_or_subfolders(self.root, lambda p: (p / "rgb.txt").is_file())
+        if not self.folders:
             raise DataError(self.root, "not a TUM RGB-D folder: expected rgb.txt here or in sequence subfolders")
 
-    @property
-    def sequence_names(self) -> list[str]:
-        return sorted(self._seqs)
-
-    def sequence(self, name: str) -> TumRgbdSequence:
-        if name not in self._seqs:
-            raise self._unknown(name)
-        return TumRgbdSequence(self._seqs[name], self.size, self.intrinsics, self.max_difference)
+    def _open(self, name: str, folder: Path) -> TumRgbdSequence:
+        return TumRgbdSequence(folder, self.size, self.intrinsics, self.max_difference)
