@@ -19,8 +19,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError
-
-IGNORE_LABEL = 255
+from ..labels import IGNORE_LABEL  # noqa: F401  (re-exported for the readers)
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-IGNORE_LABEL = 255
+from ..labels import IGNORE_LABEL
 
 
 class ConfusionMatrix:
