@@ -26,20 +26,23 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     max_translation_jump: 0.5  # fail if |t - t_init| exceeds this times the keyframe median depth, -
     max_rotation_jump_deg: 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
-    accumulate_float64: true  # accumulate the normal equations in float64, -
+    accumulate_float64: false  # form J^T W J in float64 (else float32 row sums, added up in float64), -
+    multistart_levels: 2  # coarsest levels on which extra initial guesses are aligned before picking one, -
+    cpu_chunk_pixels: 65536  # on the CPU, align at most this many pixels (batch x level) at a time, so the working set stays in cache (0: the whole batch at once), pixels
     min_affine_gain: 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
     max_affine_gain: 4.0  # fail if the affine gain a ends above this, -
     min_image_std: 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
   constant_motion: true  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
   initial_forward_guesses: [0.02, 0.05, 0.1]  # extra starts for a frame with no motion history: forward moves of these fractions of the median depth ([] = none), -
   depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
-    n_samples: 16  # inverse-depth candidates over mu +- n_sigma * sigma, count
+    n_samples: 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: 2.0  # half-width of the search range in sigma, -
     ncc_threshold: 0.5  # best NCC below this gives no measurement (REMODE: 0.5), -
     min_patch_std: 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no measurement, [0,1]
     patch_depth: per_pixel  # 'per_pixel': every patch pixel takes the same step of its own range (the paper's "whole patch discretised together"); 'centre': the centre's depth (9x slower), -
     min_inv_depth: 0.001  # lower clamp of the search range, 1/m
     tau_lambda_px: 1.0  # tau_lambda: assumed one-pixel matching std along the epipolar line, px
+    cpu_chunk_pixels: 65536  # on the CPU, search at most this many pixels (batch x image) at a time (cache), px
   posterior:  # Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernandez).
     inv_depth_range: 2.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: 1.0e-12  # floor of the posterior variance, (1/m)^2

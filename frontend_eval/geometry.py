@@ -21,6 +21,9 @@ __all__ = [
     "invert_pose",
     "pixel_grid",
     "backproject",
+    "pixel_rays",
+    "backproject_planar",
+    "projected_rays",
     "transform_points",
     "project",
     "bilinear_sample",
@@ -191,21 +194,44 @@ def pixel_grid(H: int, W: int, device=None, dtype=None) -> torch.Tensor:
     return torch.stack([u, v], dim=-1)
 
 
-def backproject(inv_depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Eq. (4) inner part X = K^-1 [u, v, 1]^T / rho: inv_depth (B,H,W), K (B,3,3) -> (B,H,W,3)."""
+def pixel_rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """Rays K^-1 [u, v, 1]^T of every pixel, planar layout: K (B,3,3) -> (B,3,H,W) (third row 1)."""
+    _check_mat(K, 3, "pixel_rays")
+    B = K.shape[0]
+    v = torch.arange(H, device=K.device, dtype=K.dtype).view(1, H, 1)
+    u = torch.arange(W, device=K.device, dtype=K.dtype).view(1, 1, W)
+    fx, fy = K[:, 0, 0].view(B, 1, 1), K[:, 1, 1].view(B, 1, 1)
+    cx, cy = K[:, 0, 2].view(B, 1, 1), K[:, 1, 2].view(B, 1, 1)
+    s = K[:, 0, 1].view(B, 1, 1)
+    y = ((v - cy) / fy).expand(B, H, W)
+    x = (u - cx - s * y) / fx
+    return torch.stack([x, y, torch.ones_like(x)], dim=1)
+
+
+def backproject_planar(inv_depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Eq. (4) inner part X = K^-1 [u, v, 1]^T / rho, planar layout: inv_depth (B,H,W), K (B,3,3) -> (B,3,H,W)."""
     if inv_depth.dim() != 3:
         raise ValueError(f"backproject: inv_depth must be (B,H,W), got {tuple(inv_depth.shape)}")
     _check_mat(K, 3, "backproject")
     B, H, W = inv_depth.shape
-    uv = pixel_grid(H, W, device=inv_depth.device, dtype=inv_depth.dtype)
-    K = K.to(inv_depth.dtype)
-    fx, fy = K[:, 0, 0].view(B, 1, 1), K[:, 1, 1].view(B, 1, 1)
-    cx, cy = K[:, 0, 2].view(B, 1, 1), K[:, 1, 2].view(B, 1, 1)
-    s = K[:, 0, 1].view(B, 1, 1)
-    y = (uv[..., 1] - cy) / fy
-    x = (uv[..., 0] - cx - s * y) / fx
-    ray = torch.stack([x, y, torch.ones_like(x)], dim=-1)
-    return ray / inv_depth[..., None]
+    return pixel_rays(K.to(inv_depth.dtype), H, W) * inv_depth.reciprocal()[:, None]
+
+
+def backproject(inv_depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Eq. (4) inner part X = K^-1 [u, v, 1]^T / rho: inv_depth (B,H,W), K (B,3,3) -> (B,H,W,3)."""
+    return backproject_planar(inv_depth, K).permute(0, 2, 3, 1)
+
+
+def projected_rays(T: torch.Tensor, K: torch.Tensor, H: int, W: int, M: torch.Tensor | None = None):
+    """The warp of eq. (3)-(4) as a line in inverse depth: for keyframe pixel p at inverse depth rho,
+    M K (R K^-1 p~ / rho + t) ∝ q(rho) = P + rho kt with P = M K R K^-1 p~, kt = M K t, and the depth in the current
+    camera is z = q_z / rho (M a 3x3 map applied after K, identity if None): T (B,4,4), K (B,3,3)
+    -> (P (B,3,H,W), kt (B,3,1,1))."""
+    B = T.shape[0]
+    MK = K if M is None else M @ K
+    P = (MK @ T[:, :3, :3] @ pixel_rays(K, H, W).reshape(B, 3, -1)).view(B, 3, H, W)
+    kt = (MK @ T[:, :3, 3:]).view(B, 3, 1, 1)
+    return P, kt
 
 
 def transform_points(T: torch.Tensor, X: torch.Tensor) -> torch.Tensor:

@@ -223,3 +223,38 @@ def test_bad_inputs_raise():
         discrete_depth_search(x, x, x, x, torch.eye(4)[None], _K().float()[None], patch_depth="bogus")
     with pytest.raises(ValueError):
         discrete_depth_search(x, x, torch.ones(1, 4, 5), x, torch.eye(4)[None], _K().float()[None])
+
+
+@pytest.mark.parametrize("zero_mean", [True, False])
+@pytest.mark.parametrize("motion_key", list(MOTIONS))
+def test_fast_search_equals_reference(motion_key, zero_mean):
+    """The fast path (rays moved along the translation, one sample of [I_f, 1], box sums) against the plain
+    reference (backproject, transform, project, nine shifted copies) on a batch of two scenes, float64."""
+    from frontend_eval.frontend.depth_search import discrete_depth_search_reference
+
+    scenes = [_scene(PLANES["slanted"](), *MOTIONS[motion_key], (1.1, -0.05)),
+              _scene(PLANES["fronto_parallel"](), *MOTIONS[motion_key], (0.9, 0.03))]
+    I_kf, I_f, rho, T, K = (torch.cat([s[i] for s in scenes]).double() for i in range(5))
+    mu = rho * (1.0 + 0.05 * _smooth_perturbation(3).double().expand_as(rho))
+    sigma = 0.1 * mu
+    a, b = torch.tensor([1.1, 0.9], dtype=torch.float64), torch.tensor([-0.05, 0.03], dtype=torch.float64)
+    kw = dict(a=a, b=b, n_samples=8, zero_mean=zero_mean, ncc_threshold=0.5 if zero_mean else 0.95)
+    fast = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, **kw)
+    ref = discrete_depth_search_reference(I_kf, I_f, mu, sigma, T, K, **kw)
+    assert fast.has_measurement.sum() > 0.3 * fast.has_measurement.numel()
+    # compared away from the two outer rows/columns: under the sideways motion the top rows project exactly onto
+    # v = 0, where "inside" is decided by rounding (the fast path accepts 1e-4 px beyond the last pixel centre)
+    f, r = ([x[:, 2:-2, 2:-2] for x in res] for res in (fast, ref))
+    assert torch.equal(f[1], r[1])  # has_measurement
+    assert torch.equal(f[4], r[4])  # failed_match
+    assert torch.equal(torch.isnan(f[2]), torch.isnan(r[2]))
+    ok = r[1] | r[4]  # textured patches with a valid candidate (elsewhere the NCC is 0/0-like)
+    assert torch.allclose(f[2][ok], r[2][ok], atol=1e-9)  # best NCC
+    # the measurement: the same candidate, except at exact NCC ties (textureless-like patches with NCC ~ 1)
+    differ = ~torch.isclose(f[0], r[0], rtol=1e-12, atol=0)
+    assert differ.float().mean() < 1e-3 and torch.allclose(f[2][differ], r[2][differ], atol=1e-9)
+    assert torch.allclose(fast.tau2, ref.tau2, rtol=1e-9)
+    # the batch in cache-sized pieces (one element at a time) gives the same numbers
+    pieces = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, cpu_chunk_pixels=H * W, **kw)
+    for x, y in zip(pieces, fast):
+        assert torch.equal(torch.nan_to_num(x, nan=-7.0), torch.nan_to_num(y, nan=-7.0))

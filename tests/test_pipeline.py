@@ -324,6 +324,9 @@ class _BlackFrame:
             f = dataclasses.replace(f, gray=np.zeros_like(f.gray), color=np.zeros_like(f.color))
         return f
 
+    def gray(self, i):
+        return self[i].gray
+
 
 def test_black_frame_is_flagged(street, street_pred):
     seq = _BlackFrame(street, black=3)

@@ -303,19 +303,19 @@ def test_analytic_jacobian_matches_finite_differences(clean_pair):
     lv = TR._build_levels(I_f[None], I_kf[None], mu[None], K_KITTI[None], torch.ones_like(mu)[None], 1)[0]
     T = (pose(0.01, 0.0, 0.05, 0.1, 0.2, 0.0) @ torch.linalg.inv(T_KF_F_TRUE))[None]
     ab = torch.tensor([[1.05, -0.02]], dtype=torch.float64)
-    r, valid, Y, grad = TR._residuals(lv, T, ab, 1e-3)
-    J = TR._jacobian(lv, r, Y, grad)[0, :, :8]
+    w = TR._residuals(lv, T, ab, 1e-3)
+    J = TR._jacobian(lv, w)[0].permute(0, 2, 1).reshape(-1, 9)[:, :8].clone()
     eps = 1e-6
     num = torch.zeros_like(J)
     for k in range(8):
         d = torch.zeros(1, 8, dtype=torch.float64)
         d[0, k] = eps
-        rp, _, _, _ = TR._residuals(lv, G.se3_exp(d[:, :6]) @ T, ab + d[:, 6:], 1e-3)
-        rm, _, _, _ = TR._residuals(lv, G.se3_exp(-d[:, :6]) @ T, ab - d[:, 6:], 1e-3)
-        num[:, k] = ((rp - rm) / (2 * eps))[0]
+        rp = TR._residuals(lv, G.se3_exp(d[:, :6]) @ T, ab + d[:, 6:], 1e-3).r
+        rm = TR._residuals(lv, G.se3_exp(-d[:, :6]) @ T, ab - d[:, 6:], 1e-3).r
+        num[:, k] = ((rp - rm) / (2 * eps))[0].reshape(-1)
     # pixels whose warp lands >= 2 px inside the image (the gradient image is zero on its border)
-    uvw = G.project(Y, lv.K)[0][0]
-    ok = valid[0] & (uvw[:, 0] > 2) & (uvw[:, 0] < W - 3) & (uvw[:, 1] > 2) & (uvw[:, 1] < H - 3)
+    uvw = G.project(w.Y.flatten(2).transpose(1, 2), lv.K)[0][0]
+    ok = (w.valid[0].reshape(-1) > 0) & (uvw[:, 0] > 2) & (uvw[:, 0] < W - 3) & (uvw[:, 1] > 2) & (uvw[:, 1] < H - 3)
     assert int(ok.sum()) > 10000
     for k in range(8):
         rel = (J[ok, k] - num[ok, k]).norm() / num[ok, k].norm()
@@ -332,3 +332,31 @@ def test_huber_loss_and_irls_weight_agree():
     assert torch.allclose(grad, huber_weight(r, delta) * r, atol=1e-12)  # ρ'(r) = w(r) r
     ref = torch.where(r.abs() <= delta, 0.5 * r * r, delta * (r.abs() - 0.5 * delta))
     assert torch.allclose(rho, ref, atol=1e-15)
+
+
+def test_host_se3_exp_matches_geometry():
+    """The solver's numpy SE(3) exponential against geometry.se3_exp (itself checked against matrix_exp)."""
+    from frontend_eval.frontend.tracking import _se3_exp_np
+
+    rng = np.random.default_rng(0)
+    xi = rng.normal(size=(64, 6)) * np.array([0.3, 0.3, 0.3, 0.5, 0.5, 0.5])
+    xi[:16, 3:] *= 1e-4  # the small-angle branch
+    xi[16:20, 3:] = 0.0
+    ref = G.se3_exp(torch.from_numpy(xi)).numpy()
+    assert np.abs(_se3_exp_np(xi) - ref).max() < 1e-14
+
+
+def test_cache_sized_chunks_give_the_same_result(clean_pair, box_pair):
+    """cpu_chunk_pixels only changes how the batch is cut into pieces, not the numbers."""
+    I_kf0, I_f0, mu0, _, _ = clean_pair
+    I_kf1, I_f1, mu1, mask1, _ = box_pair
+    I_f = torch.stack([I_f0, I_f1, I_f0]).float()
+    I_kf = torch.stack([I_kf0, I_kf1, I_kf0]).float()
+    mu = torch.stack([mu0, mu1, mu0]).float()
+    Wt = torch.stack([torch.ones_like(mu0), (~mask1).double(), torch.ones_like(mu0)]).float()
+    T_init = torch.stack([torch.eye(4), pose(0.0, 0.0, -0.8).float(), pose(0.05, 0.0, -0.3).float()])
+    K = K_KITTI.float().expand(3, 3, 3)
+    whole = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=0))
+    pieces = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=H * W))  # 1 at level 0
+    assert torch.equal(whole.T_f_kf, pieces.T_f_kf) and torch.equal(whole.iterations, pieces.iterations)
+    assert torch.equal(whole.a, pieces.a) and torch.equal(whole.cost, pieces.cost)

@@ -109,6 +109,19 @@ class Sequence(abc.ABC):
         for i in range(len(self)):
             yield self[i]
 
+    def gray(self, i: int) -> np.ndarray:
+        """Only the gray image of frame ``i`` (float32 in [0, 1], working size; equal to ``self[i].gray``): what the
+        front-end reads per frame, without decoding the colour image's RGB copy or any ground truth."""
+        n = len(self)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"frame {i} out of range for sequence {self.name!r} with {n} frames")
+        images = getattr(self, "images", None)
+        if images is None:
+            return self._load(i).gray
+        return load_gray(images[i], (self.height, self.width))
+
     @abc.abstractmethod
     def _load(self, i: int) -> Frame:
         """Read frame ``i`` from disk."""
@@ -217,8 +230,8 @@ def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     return img
 
 
-def load_color_gray(path: Path, hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Read an 8-bit image (colour or gray) and return RGB and gray float32 in [0, 1] at ``hw`` (INTER_AREA)."""
+def _read_8bit_resized(path: Path, hw: tuple[int, int]) -> np.ndarray:
+    """An 8-bit image (gray or BGR, alpha dropped) at ``hw`` (INTER_AREA when shrinking both ways)."""
     img = read_image(path, cv2.IMREAD_UNCHANGED)
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
@@ -231,14 +244,29 @@ def load_color_gray(path: Path, hw: tuple[int, int]) -> tuple[np.ndarray, np.nda
     if img.shape[0] != h or img.shape[1] != w:
         interp = cv2.INTER_AREA if (img.shape[0] > h and img.shape[1] > w) else cv2.INTER_LINEAR
         img = cv2.resize(img, (w, h), interpolation=interp)
+    return img
+
+
+def _gray_of(img: np.ndarray) -> np.ndarray:
+    """float32 gray in [0, 1] of an 8-bit gray or BGR image."""
+    g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return g.astype(np.float32) / 255.0
+
+
+def load_color_gray(path: Path, hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Read an 8-bit image (colour or gray) and return RGB and gray float32 in [0, 1] at ``hw`` (INTER_AREA)."""
+    img = _read_8bit_resized(path, hw)
+    gray = _gray_of(img)
     if img.ndim == 2:
-        gray = img.astype(np.float32) / 255.0
         color = np.repeat(gray[:, :, None], 3, axis=2)
     else:
-        rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        color = rgb.astype(np.float32) / 255.0
-        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
+        color = cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
     return color, gray
+
+
+def load_gray(path: Path, hw: tuple[int, int]) -> np.ndarray:
+    """The gray image of load_color_gray alone (the same numbers, without the colour copy)."""
+    return _gray_of(_read_8bit_resized(path, hw))
 
 
 def resize_nearest(arr: np.ndarray, hw: tuple[int, int]) -> np.ndarray:

@@ -150,11 +150,15 @@ def tau2_one_pixel(
             f"tau2_one_pixel: mu, sigma must be (B,H,W) alike, got {tuple(mu.shape)}, {tuple(sigma.shape)}"
         )
     lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
-    T = T_f_kf.to(mu.dtype)
-    Km = K.to(mu.dtype)
-    uv_lo, z_lo = geometry.project(geometry.transform_points(T, geometry.backproject(lo, Km)), Km)
-    uv_hi, z_hi = geometry.project(geometry.transform_points(T, geometry.backproject(hi, Km)), Km)
-    d_lambda = torch.linalg.vector_norm(uv_hi - uv_lo, dim=-1)
+    B, H, W = mu.shape
+    P, kt = geometry.projected_rays(T_f_kf.to(mu.dtype), K.to(mu.dtype), H, W)  # pixel q(ρ) = P + ρ Kt
+    q_lo = torch.addcmul(P, kt, lo[:, None])
+    q_hi = torch.addcmul(P, kt, hi[:, None])
+    z_lo, z_hi = q_lo[:, 2], q_hi[:, 2]  # the sign of the depth q_z / ρ (ρ > 0)
+    uv_lo = q_lo[:, :2] / torch.where(z_lo.abs() > 0, z_lo, torch.ones_like(z_lo))[:, None]
+    uv_hi = q_hi[:, :2] / torch.where(z_hi.abs() > 0, z_hi, torch.ones_like(z_hi))[:, None]
+    duv = uv_hi - uv_lo
+    d_lambda = torch.hypot(duv[:, 0], duv[:, 1])  # (vector_norm over dim 1 is ~100x slower on the CPU)
     d_d = hi - lo
     ok = (d_lambda >= min_parallax_px) & (z_lo > 0) & (z_hi > 0) & torch.isfinite(d_lambda)
     tau2 = (d_d / torch.where(ok, d_lambda, torch.ones_like(d_lambda))) ** 2 * tau_lambda_px**2

@@ -27,8 +27,9 @@ from torch import Tensor
 
 from frontend_eval import geometry
 from frontend_eval.frontend.depth_filter import search_range, tau2_one_pixel
+from frontend_eval.frontend.tracking import chunk_size as _chunk
 
-__all__ = ["DepthSearchResult", "discrete_depth_search", "candidate_inv_depths"]
+__all__ = ["DepthSearchResult", "candidate_inv_depths", "discrete_depth_search", "discrete_depth_search_reference"]
 
 _OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
 _N_PATCH = float(len(_OFFSETS))
@@ -73,13 +74,13 @@ def _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean: bool, var_floor: float) -> Tenso
     """NCC of two 9-sample patches from their sums (eq. 8; mean-subtracted if zero_mean): (B,H,W) each -> (B,H,W)."""
     if zero_mean:
         cov = s_ab - s_a * s_b / _N_PATCH
-        va = (s_aa - s_a * s_a / _N_PATCH).clamp_min(0.0)
+        va = (s_aa - s_a * s_a / _N_PATCH).clamp_min(var_floor)
         vb = (s_bb - s_b * s_b / _N_PATCH).clamp_min(var_floor)
         return cov / torch.sqrt(va * vb).clamp_min(torch.finfo(s_a.dtype).tiny)
     return s_ab / torch.sqrt(s_aa * s_bb).clamp_min(torch.finfo(s_a.dtype).tiny)
 
 
-def discrete_depth_search(
+def discrete_depth_search_reference(
     I_kf: Tensor,
     I_f: Tensor,
     mu: Tensor,
@@ -98,7 +99,10 @@ def discrete_depth_search(
     tau_lambda_px: float = 1.0,
     n_sigma: float = 2.0,
 ) -> DepthSearchResult:
-    """Paper eq. 8 by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
+    """Reference implementation of discrete_depth_search (one warp and nine shifted copies per candidate; both
+    patch_depth modes). Slow but plain; the fast path is checked against it.
+
+    Paper eq. 8 by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
     T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W).
 
     No measurement where: the keyframe patch leaves the keyframe image; its std (of I_kf, intensity units) is below
@@ -181,4 +185,174 @@ def discrete_depth_search(
     measurement = torch.where(has, best_rho, mu)
     best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
     failed_match = any_valid & textured & border & (best < ncc_threshold)
+    return DepthSearchResult(measurement, has, best_ncc, tau2, failed_match)
+
+
+def _box3(x: Tensor) -> Tensor:
+    """Sums over the 3x3 windows centred on the interior pixels: (..., H, W) -> (..., H-2, W-2)."""
+    h = x[..., :, :-2] + x[..., :, 1:-1]
+    h += x[..., :, 2:]
+    v = h[..., :-2, :] + h[..., 1:-1, :]
+    v += h[..., 2:, :]
+    return v
+
+
+def _interior(x: Tensor) -> Tensor:
+    return x[..., 1:-1, 1:-1]
+
+
+def _full(interior: Tensor, fill) -> Tensor:
+    """(B, H-2, W-2) -> (B, H, W) with ``fill`` on the one-pixel border."""
+    B, h, w = interior.shape
+    out = torch.full((B, h + 2, w + 2), fill, dtype=interior.dtype, device=interior.device)
+    out[:, 1:-1, 1:-1] = interior
+    return out
+
+
+def discrete_depth_search(
+    I_kf: Tensor,
+    I_f: Tensor,
+    mu: Tensor,
+    sigma: Tensor,
+    T_f_kf: Tensor,
+    K: Tensor,
+    a=1.0,
+    b=0.0,
+    n_samples: int = 8,
+    min_inv_depth: float = 1e-3,
+    ncc_threshold: float = 0.5,
+    min_patch_std: float = 0.01,
+    zero_mean: bool = True,
+    patch_depth: str = "per_pixel",
+    require_full_range: bool = False,
+    tau_lambda_px: float = 1.0,
+    n_sigma: float = 2.0,
+    cpu_chunk_pixels: int = 65536,
+) -> DepthSearchResult:
+    """Paper eq. 8 by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
+    T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W).
+    On the CPU the batch runs in pieces of about cpu_chunk_pixels pixels (0: all at once).
+
+    No measurement where: the keyframe patch leaves the keyframe image; its std (of I_kf, intensity units) is below
+    min_patch_std; no candidate has all nine projections inside I_f and in front of the camera (with
+    require_full_range, where any candidate fails that); or the best NCC is below ncc_threshold.
+
+    The same numbers as discrete_depth_search_reference, computed with fewer passes over memory (that path
+    dominated the front-end's time): per candidate the keyframe rays are moved along the translation in the current
+    camera's grid_sample coordinates (q = M R K⁻¹ p̃ + ρ M t, M the pixel -> grid normaliser), I_f and a ones image
+    are sampled in one call (the ones channel is 1 exactly where the 2x2 support lies inside I_f; points behind
+    the camera are sent off-image), and the five patch sums come from separable 3x3 box sums on the interior.
+    patch_depth="centre" runs the reference path (nine warps a candidate).
+    """
+    B, H, W = mu.shape
+    c = _chunk(B, H * W, mu.device, cpu_chunk_pixels)
+    if c < B:  # cache-sized pieces of the batch on the CPU (the same numbers)
+        def part(x, s):
+            return x[s : s + c] if torch.is_tensor(x) and x.dim() > 0 else x
+
+        pieces = [discrete_depth_search(
+            I_kf[s : s + c], I_f[s : s + c], mu[s : s + c], sigma[s : s + c], T_f_kf[s : s + c], K[s : s + c],
+            part(a, s), part(b, s), n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean, patch_depth,
+            require_full_range, tau_lambda_px, n_sigma, cpu_chunk_pixels=0) for s in range(0, B, c)]
+        return DepthSearchResult(*(torch.cat(x) for x in zip(*pieces)))
+    if patch_depth == "centre":
+        return discrete_depth_search_reference(
+            I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean,
+            patch_depth, require_full_range, tau_lambda_px, n_sigma)
+    if I_kf.dim() != 3 or I_f.shape[0] != I_kf.shape[0] or I_f.dim() != 3:
+        raise ValueError(
+            f"discrete_depth_search: I_kf, I_f must be (B,H,W); got {tuple(I_kf.shape)}, {tuple(I_f.shape)}"
+        )
+    if mu.shape != I_kf.shape or sigma.shape != I_kf.shape:
+        raise ValueError(
+            f"discrete_depth_search: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)} "
+            f"must match I_kf {tuple(I_kf.shape)}"
+        )
+    if patch_depth != "per_pixel":
+        raise ValueError(f"discrete_depth_search: patch_depth must be 'per_pixel' or 'centre', got {patch_depth!r}")
+    if n_samples < 2:
+        raise ValueError(f"discrete_depth_search: n_samples must be >= 2, got {n_samples}")
+    dtype, dev = mu.dtype, mu.device
+    B, H, W = mu.shape
+    if H < 3 or W < 3:
+        raise ValueError(f"discrete_depth_search: images of {H}x{W} have no interior pixel")
+    I_kf = I_kf.to(dtype)
+    I_f = I_f.to(dtype)
+    T = T_f_kf.to(dtype)
+    Km = K.to(dtype)
+    a_t = torch.as_tensor(a, dtype=dtype, device=dev).reshape(-1, 1, 1)
+    b_t = torch.as_tensor(b, dtype=dtype, device=dev).reshape(-1, 1, 1)
+    I_kf_aff = a_t * I_kf + b_t
+
+    # keyframe patch sums on the interior (candidate independent) and the texture test
+    kf = _box3(torch.stack([I_kf_aff, I_kf_aff * I_kf_aff, I_kf, I_kf * I_kf], dim=1))
+    s_a, s_aa = kf[:, 0], kf[:, 1]
+    raw_mean = kf[:, 2] / _N_PATCH
+    raw_var = (kf[:, 3] / _N_PATCH - raw_mean * raw_mean).clamp_min(0.0)
+    textured = _full(raw_var >= min_patch_std**2, False)
+    var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
+    tiny = torch.finfo(dtype).tiny
+    if zero_mean:
+        s_a9 = s_a / _N_PATCH
+        inv_sd_a = (s_aa - s_a * s_a9).clamp_min(var_floor).rsqrt()
+    else:
+        inv_sd_a = s_aa.clamp_min(tiny).rsqrt()
+
+    # rays in the current camera's grid coordinates: q(ρ) = P + ρ kt, P = M R K⁻¹ (u, v, 1), kt = M t
+    sx, sy = 2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)
+    Nrm = torch.tensor([[sx, 0.0, -1.0], [0.0, sy, -1.0], [0.0, 0.0, 1.0]], dtype=dtype, device=dev)
+    P, kt = geometry.projected_rays(T, Km, H, W, Nrm)
+
+    lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
+    span = hi - lo
+    src = torch.stack([I_f, torch.ones_like(I_f)], dim=1)  # (B,2,H,W): intensity and support indicator
+    chans = torch.empty(B, 4, H, W, dtype=dtype, device=dev)
+    grid = torch.empty(B, H, W, 2, dtype=dtype, device=dev)
+    ncc_all = torch.empty(n_samples, B, H - 2, W - 2, dtype=dtype, device=dev)
+    full_support = _N_PATCH - 1e-4  # all nine samples with their whole 2x2 support inside I_f
+    for k in range(n_samples):
+        rho_k = torch.addcmul(lo, span, torch.tensor(k / (n_samples - 1), dtype=dtype, device=dev))
+        q = torch.addcmul(P, kt, rho_k[:, None])  # (B,3,H,W)
+        iden = q[:, 2].clamp_min(tiny).reciprocal_()  # behind the camera (q_z <= 0): coordinates ~1e38, off-image
+        torch.mul(q[:, 0], iden, out=grid[..., 0])
+        torch.mul(q[:, 1], iden, out=grid[..., 1])
+        grid.clamp_(-2.0, 2.0)
+        sampled = torch.nn.functional.grid_sample(src, grid, mode="bilinear", padding_mode="zeros",
+                                                  align_corners=True)
+        chans[:, :2] = sampled
+        w = sampled[:, 0]
+        torch.mul(w, w, out=chans[:, 2])
+        torch.mul(w, I_kf_aff, out=chans[:, 3])
+        sums = _box3(chans)  # (B,4,H-2,W-2): Σw, Σ support, Σw², Σ a·I_kf·w
+        s_b, s_1, s_bb, s_ab = sums.unbind(1)
+        if zero_mean:
+            cov = torch.addcmul(s_ab, s_a9, s_b, value=-1.0)
+            vb = torch.addcmul(s_bb, s_b, s_b, value=-1.0 / _N_PATCH).clamp_min_(var_floor)
+        else:
+            cov = s_ab
+            vb = s_bb.clamp_min(tiny)
+        ncc = cov.mul_(vb.rsqrt_()).mul_(inv_sd_a)
+        # candidates without full support get -1e8 or less (below any NCC): (s_1 − 9 + 1e-4)⁻ · 1e12
+        torch.add(ncc, (s_1 - full_support).clamp_max_(0.0), alpha=1e12, out=ncc_all[k])
+    best_int, idx = ncc_all.max(0)
+    any_valid_int = best_int > -1.0 - 1e-3
+    all_valid = None
+    if require_full_range:
+        all_valid = _full(ncc_all.amin(0) > -1.0 - 1e-3, False)
+    frac = idx.to(dtype) / (n_samples - 1)
+    best_rho = _interior(lo) + frac * _interior(span)
+
+    best = _full(torch.where(any_valid_int, best_int, torch.full_like(best_int, -float("inf"))), -float("inf"))
+    any_valid = torch.isfinite(best)
+    has = any_valid & textured & (best >= ncc_threshold)
+    if all_valid is not None:
+        has &= all_valid
+    tau2 = tau2_one_pixel(
+        mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma
+    )
+    rho_full = mu.clone()
+    rho_full[:, 1:-1, 1:-1] = best_rho
+    measurement = torch.where(has, rho_full, mu)
+    best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
+    failed_match = any_valid & textured & (best < ncc_threshold)
     return DepthSearchResult(measurement, has, best_ncc, tau2, failed_match)

@@ -32,7 +32,7 @@ class KeyframeParams:
 class DepthSearchParams:
     """Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC."""
 
-    n_samples: int = 16  # inverse-depth candidates over mu +- n_sigma * sigma, count
+    n_samples: int = 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: float = 2.0  # half-width of the search range in sigma, -
     ncc_threshold: float = 0.5  # best NCC below this gives no measurement (REMODE: 0.5), -
     min_patch_std: float = 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no measurement, [0,1]
@@ -40,6 +40,7 @@ class DepthSearchParams:
     #                                 "whole patch discretised together"); 'centre': the centre's depth (9x slower), -
     min_inv_depth: float = 1e-3  # lower clamp of the search range, 1/m
     tau_lambda_px: float = 1.0  # tau_lambda: assumed one-pixel matching std along the epipolar line, px
+    cpu_chunk_pixels: int = 65536  # on the CPU, search at most this many pixels (batch x image) at a time (cache), px
 
     def __post_init__(self):
         if self.n_samples < 2:

@@ -167,33 +167,21 @@ def _argmax_labels(probs: Tensor | None, b: int) -> np.ndarray | None:
     return None if probs is None else probs[b].argmax(0).to(torch.uint8).cpu().numpy()
 
 
-def _track_multistart(I_f, I_kf, mu, K, weights, T_init, ab, tp, forward_guesses):
-    """Track from several initial guesses at once and keep, per element, the usable result of lowest cost.
-
-    For a frame with no motion history (the first tracked frame of a snippet) the guesses are the given one and
-    translations along the keyframe's optical axis of f x median scene depth for each f in ``forward_guesses``
-    (like DSO's multiple motion guesses): a forward-moving camera is otherwise often caught in a local minimum."""
-    B = I_f.shape[0]
+def _forward_guesses(T_init: Tensor, mu: Tensor, fractions) -> Tensor | None:
+    """Extra initial guesses for a frame with no motion history (the first tracked frame of a snippet):
+    translations along the keyframe's optical axis of f x median scene depth for each f in ``fractions`` (like DSO's
+    multiple motion guesses; a forward-moving camera is otherwise often caught in a local minimum): -> (C,B,4,4)."""
+    if not fractions:
+        return None
+    B = mu.shape[0]
     ok = (mu > 0) & torch.isfinite(mu)
     med = torch.stack([(1.0 / mu[b][ok[b]]).median() if bool(ok[b].any()) else mu.new_tensor(1.0) for b in range(B)])
-    guesses = [T_init]
-    for f in forward_guesses:
+    guesses = []
+    for f in fractions:
         T = T_init.clone()
         T[:, 2, 3] = T[:, 2, 3] - f * med  # X_f = X_kf - t: the camera moved forward by f * median depth
         guesses.append(T)
-    C = len(guesses)
-    rep = lambda x: None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))  # noqa: E731
-    res = track(rep(I_f), rep(I_kf), rep(mu), rep(K), weights=rep(weights), T_f_kf_init=torch.cat(guesses),
-                ab_init=rep(ab), params=tp)
-    cost = torch.where(res.failed, torch.full_like(res.cost, float("inf")), res.cost).view(C, B)
-    pick = cost.argmin(0)  # (B,)
-    sel = pick * B + torch.arange(B, device=pick.device)
-    return type(res)(
-        T_f_kf=res.T_f_kf[sel], a=res.a[sel], b=res.b[sel], valid_ratio=res.valid_ratio[sel],
-        n_valid=res.n_valid[sel], photometric_error=res.photometric_error[sel], cost=res.cost[sel],
-        iterations=res.iterations.view(C, B).sum(0), failed=res.failed[sel],
-        reasons=[res.reasons[int(j)] for j in sel],
-    )
+    return torch.stack(guesses)
 
 
 def run_snippets(
@@ -230,7 +218,7 @@ def run_snippets(
 
     def gray_at(i: int) -> Tensor:
         """Frame i of every snippet, gray, (B,H,W) on the device (read lazily: a whole sequence never sits in memory)."""
-        return torch.stack([torch.from_numpy(seqs[b][int(windows[b][i])].gray) for b in range(B)]).to(device, dt)
+        return torch.stack([torch.from_numpy(seqs[b].gray(int(windows[b][i]))) for b in range(B)]).to(device, dt)
 
     K = torch.stack([torch.as_tensor(seqs[b].K, dtype=dt) for b in range(B)]).to(device)
 
@@ -294,11 +282,9 @@ def run_snippets(
         T_f_kf_init = (G.invert_pose(T_guess) @ T_w_kf).to(dt)
         weights = state.inlier_probability if setting.down_weighting else None
         has_history = params.constant_motion and i >= 2
-        if has_history or not params.initial_forward_guesses:
-            res = track(I_f, I_kf, state.mu, K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=ab, params=tp)
-        else:
-            res = _track_multistart(I_f, I_kf, state.mu, K, weights, T_f_kf_init, ab, tp,
-                                    params.initial_forward_guesses)
+        guesses = None if has_history else _forward_guesses(T_f_kf_init, state.mu, params.initial_forward_guesses)
+        res = track(I_f, I_kf, state.mu, K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=ab, params=tp,
+                    extra_guesses=guesses)
         ok = ~res.failed.cpu()
         okd = ok.to(device)
         T_f_kf = torch.where(okd[:, None, None], res.T_f_kf, T_f_kf_init)
@@ -318,7 +304,7 @@ def run_snippets(
                 I_kf, I_f, state.mu, state.sigma, T_f_kf, K, a=ab[:, 0], b=ab[:, 1],
                 n_samples=ds.n_samples, min_inv_depth=ds.min_inv_depth, ncc_threshold=ds.ncc_threshold,
                 min_patch_std=ds.min_patch_std, patch_depth=ds.patch_depth, tau_lambda_px=ds.tau_lambda_px,
-                n_sigma=ds.n_sigma,
+                n_sigma=ds.n_sigma, cpu_chunk_pixels=ds.cpu_chunk_pixels,
             )
             has = search.has_measurement & okd[:, None, None]
             failed_match = search.failed_match & okd[:, None, None]

@@ -25,7 +25,10 @@ Intensities are expected on [0, 1] (huber_delta is in those units).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
+
+import numpy as np
 
 import torch
 from torch import Tensor
@@ -52,7 +55,10 @@ class TrackingParams:
     max_translation_jump: float = 0.5  # fail if |t - t_init| exceeds this times the keyframe median depth, -
     max_rotation_jump_deg: float = 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: float = 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
-    accumulate_float64: bool = True  # accumulate the normal equations in float64, -
+    accumulate_float64: bool = False  # form J^T W J in float64 (else float32 row sums, added up in float64), -
+    multistart_levels: int = 2  # coarsest levels on which extra initial guesses are aligned before picking one, -
+    cpu_chunk_pixels: int = 65536  # on the CPU, align at most this many pixels (batch x level) at a time, so the
+    #                                working set stays in cache (0: the whole batch at once), pixels
     min_affine_gain: float = 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
     max_affine_gain: float = 4.0  # fail if the affine gain a ends above this, -
     min_image_std: float = 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
@@ -131,27 +137,74 @@ def constant_motion_guess(T_f1_kf: Tensor, T_f2_kf: Tensor) -> Tensor:
 
 # --------------------------------------------------------------------------------------------------------------
 # one pyramid level: data and linearisation
+#
+# Layout, chosen for the CPU (measured in benchmarks/bench_tracking.py): per-pixel quantities are (B,H,W) images,
+# points (B,3,N) so that the warp is one (3x3)·(3xN) GEMM, the Jacobian (B,H,9,W) so that JᵀΩJ is a batch of B·H
+# small (9xW)·(Wx9) products (one tall-skinny GEMM over N is 4-5x slower), masks are 0/1 floats (bool compare and
+# select kernels are several times slower than arithmetic on this build).
 
 
 @dataclass
 class _Level:
-    """Flattened keyframe data at one pyramid level (N = H_l * W_l)."""
+    """Keyframe data at one pyramid level, per-level constants, and buffers reused across iterations."""
 
-    X: Tensor  # (B,N,3) keyframe points (zeros where invalid)
-    I_kf: Tensor  # (B,N) keyframe intensity
-    W: Tensor  # (B,N) pixel weight W(p), 0 where the depth is invalid
-    depth_ok: Tensor  # (B,N) bool
+    X: Tensor  # (B,3,N) keyframe points X = K⁻¹(u, v, 1)/μ (zeros where the depth is invalid)
+    I_kf: Tensor  # (B,H,W) keyframe intensity
+    W: Tensor  # (B,H,W) pixel weight W(p), 0 where the depth is invalid
+    depth_ok: Tensor  # (B,H,W) bool, μ valid
     K: Tensor  # (B,3,3) intrinsics at this level
-    M: Tensor  # (B,3,3) intrinsics followed by pixel -> grid_sample normalisation (align_corners=True)
-    I_f_stack: Tensor  # (B,3,H,W) current frame [I, gx, gy]
+    I_f_stack: Tensor  # (B,3,H,W) current frame [I, ∂I/∂u, ∂I/∂v]
+    J: Tensor  # (B,H,9,W) Jacobian buffer; rows 6 (−I_kf) and 7 (−1) are constant
+    f: Tensor  # (B,3,1,1) fx, s, fy
+    grid_scale: Tensor  # (B,1,1,2) (x/z, y/z) -> grid_sample coordinates (align_corners=True): scale ...
+    grid_offset: Tensor  # (B,1,1,2) ... and offset
+    grid_skew: Tensor | None  # (B,1,1) skew term of the grid x coordinate (None when every skew is 0)
+
+    @property
+    def shape(self):
+        return self.I_kf.shape
+
+    def narrow(self, start: int, length: int) -> "_Level":
+        """Batch elements start .. start + length − 1 (views)."""
+        return _Level(*(None if getattr(self, f.name) is None else getattr(self, f.name)[start : start + length]
+                        for f in fields(self)))
+
+    def repeat(self, C: int) -> "_Level":
+        """The level with every batch element repeated C times (block-wise: element c·B + i is i)."""
+        rep = lambda x: None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))  # noqa: E731
+        return _Level(*(rep(getattr(self, f.name)) for f in fields(self)))
 
 
-def _grid_normaliser(H: int, W: int, like: Tensor) -> Tensor:
-    """Matrix taking homogeneous pixels (u, v, 1) to grid_sample coordinates (2u/(W-1) - 1, 2v/(H-1) - 1, 1)."""
-    return torch.tensor(
-        [[2.0 / max(W - 1, 1), 0.0, -1.0], [0.0, 2.0 / max(H - 1, 1), -1.0], [0.0, 0.0, 1.0]],
-        dtype=like.dtype,
-        device=like.device,
+def _new_jacobian_buffer(I_kf: Tensor) -> Tensor:
+    """(B,H,9,W) with the constant affine rows ∂r/∂a = −I_kf, ∂r/∂b = −1 filled in."""
+    B, H, W = I_kf.shape
+    J = torch.empty(B, H, 9, W, dtype=I_kf.dtype, device=I_kf.device)
+    torch.neg(I_kf, out=J[:, :, 6])
+    J[:, :, 7] = -1.0
+    return J
+
+
+def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l) -> _Level:
+    """One _Level from the images, μ, its validity and W at that level."""
+    B, H, W = I_kf_l.shape
+    X = G.backproject_planar(torch.where(ok_l, mu_l, torch.ones_like(mu_l)), K_l)
+    ok_l = ok_l & torch.isfinite(X).all(1)  # μ so small that 1/μ overflows
+    X = torch.where(ok_l[:, None], X, torch.zeros_like(X))
+    gx, gy = G.image_gradients(I_f_l)
+    sx, sy = 2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)
+    fx, s, cx, fy, cy = K_l[:, 0, 0], K_l[:, 0, 1], K_l[:, 0, 2], K_l[:, 1, 1], K_l[:, 1, 2]
+    return _Level(
+        X=X.reshape(B, 3, -1),
+        I_kf=I_kf_l.contiguous(),
+        W=torch.where(ok_l, W_l, torch.zeros_like(W_l)).contiguous(),
+        depth_ok=ok_l,
+        K=K_l,
+        I_f_stack=torch.stack([I_f_l, gx, gy], dim=1),
+        J=_new_jacobian_buffer(I_kf_l),
+        f=torch.stack([fx, s, fy], 1).view(B, 3, 1, 1),
+        grid_scale=torch.stack([fx * sx, fy * sy], 1).view(B, 1, 1, 2),
+        grid_offset=torch.stack([cx * sx - 1.0, cy * sy - 1.0], 1).view(B, 1, 1, 2),
+        grid_skew=(s * sx).view(B, 1, 1) if bool((s != 0).any()) else None,
     )
 
 
@@ -166,117 +219,167 @@ def _build_levels(I_f, I_kf, inv_depth, K, weights, levels):
             I_f_l, I_kf_l = G.downsample(I_f_l), G.downsample(I_kf_l)
             W_l, _ = masked_downsample(W_l, ok_l)
             mu_l, ok_l = masked_downsample(mu_l, ok_l)
-        B, H, W = I_kf_l.shape
-        K_l = G.pyramid_intrinsics(K, lvl)
-        X = G.backproject(torch.where(ok_l, mu_l, torch.ones_like(mu_l)), K_l)
-        ok_l = ok_l & torch.isfinite(X).all(-1)  # μ so small that 1/μ overflows
-        X = torch.where(ok_l[..., None], X, torch.zeros_like(X))
-        gx, gy = G.image_gradients(I_f_l)
-        out.append(
-            _Level(
-                X=X.reshape(B, -1, 3),
-                I_kf=I_kf_l.reshape(B, -1),
-                W=torch.where(ok_l, W_l, torch.zeros_like(W_l)).reshape(B, -1),
-                depth_ok=ok_l.reshape(B, -1),
-                K=K_l,
-                M=_grid_normaliser(H, W, K_l) @ K_l,
-                I_f_stack=torch.stack([I_f_l, gx, gy], dim=1),
-            )
-        )
+        out.append(_make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, G.pyramid_intrinsics(K, lvl)))
     return out
 
 
-def _residuals(lv: _Level, T: Tensor, ab: Tensor, min_z: float):
-    """Warp of eq. (3)-(4) (Y = T X, Π = K Y / z) and r = I_f(Π(p)) − (a I_kf + b), V = depth ok & in front &
-    2x2 support inside: -> (r (B,N), valid (B,N), Y (B,N,3), ∇I_f(Π(p)) (B,N,2))."""
-    B, N = lv.I_kf.shape
-    Y = torch.baddbmm(T[:, None, :3, 3], lv.X, T[:, :3, :3].transpose(-1, -2))
-    Q = Y @ lv.M.transpose(-1, -2)  # (grid_x z, grid_y z, z)
-    z = Y[..., 2]
-    grid = Q[..., :2] / Q[..., 2:]
-    grid = torch.nan_to_num(grid, nan=2.0, posinf=2.0, neginf=-2.0).clamp_(-2.0, 2.0)
-    valid = lv.depth_ok & (grid.abs().amax(-1) <= 1.0) & (z > min_z)
-    vals = torch.nn.functional.grid_sample(
-        lv.I_f_stack, grid[:, None], mode="bilinear", padding_mode="zeros", align_corners=True
-    )[:, :, 0]  # (B,3,N)
-    r = vals[:, 0] - torch.addcmul(ab[:, 1:2], ab[:, 0:1], lv.I_kf)
-    r = torch.where(valid, r, torch.zeros_like(r))
-    return r, valid, Y, vals[:, 1:].transpose(1, 2)
+class _Warp(NamedTuple):
+    """The warp of every keyframe pixel and what was sampled there, all (B,H,W) unless noted."""
+
+    r: Tensor  # residual I_f(Π(p)) − (a I_kf + b), 0 outside V
+    valid: Tensor  # 1.0 on V (depth ok, in front by more than min_z, 2x2 support inside I_f), else 0.0
+    Y: Tensor  # (B,3,H,W) the point in the current camera, Y = T X
+    xy: Tensor  # (B,2,H,W) (x/z, y/z)
+    iz: Tensor  # 1/z (z clamped at min_z)
+    grad: Tensor  # (B,2,H,W) ∇I_f at Π(p), per pixel of this level
 
 
-def _jacobian(lv: _Level, r: Tensor, Y: Tensor, grad: Tensor) -> Tensor:
-    """[∂r/∂(v, ω, a, b), r] with ∂r/∂v = ∇I·∂Π/∂Y, ∂r/∂ω = Y × ∂r/∂v (T ← exp(δ)T), ∂r/∂a = −I_kf, ∂r/∂b = −1:
-    -> (B,N,9)."""
-    K = lv.K
-    fx, s, fy = K[:, 0, 0, None], K[:, 0, 1, None], K[:, 1, 1, None]
-    x, y, z = Y.unbind(-1)
-    iz = 1.0 / torch.where(z.abs() > 1e-12, z, torch.ones_like(z))
-    gx, gy = grad[..., 0], grad[..., 1]
-    B, N = r.shape
-    J = torch.empty(B, N, 9, dtype=r.dtype, device=r.device)
-    # dΠ/dY rows: du = [fx, s, -(fx x + s y)/z] / z, dv = [0, fy, -fy y / z] / z
-    Jx = torch.mul(gx * fx, iz, out=J[..., 0])
-    Jy = torch.mul(torch.addcmul(gx * s, gy, fy), iz, out=J[..., 1])
-    Jz = torch.mul(torch.addcmul(Jx * x, Jy, y), -iz, out=J[..., 2])
-    torch.sub(y * Jz, z * Jy, out=J[..., 3])
-    torch.sub(z * Jx, x * Jz, out=J[..., 4])
-    torch.sub(x * Jy, y * Jx, out=J[..., 5])
-    torch.neg(lv.I_kf, out=J[..., 6])
-    J[..., 7] = -1.0
-    J[..., 8] = r
+def _residuals(lv: _Level, T: Tensor, ab: Tensor, min_z: float) -> _Warp:
+    """Warp of eq. (3)-(4), Y = R X + t, Π(p) = K Y / z, and r = I_f(Π(p)) − (a I_kf + b) on V: T (B,4,4),
+    ab (B,2), both in the level's dtype."""
+    B, H, W = lv.shape
+    Y = torch.baddbmm(T[:, :3, 3:], T[:, :3, :3], lv.X).view(B, 3, H, W)
+    z = Y[:, 2]
+    iz = z.clamp_min(min_z).reciprocal_()
+    xy = Y[:, :2] * iz[:, None]
+    grid = torch.addcmul(lv.grid_offset, xy.permute(0, 2, 3, 1), lv.grid_scale)  # (B,H,W,2)
+    if lv.grid_skew is not None:
+        grid[..., 0] += xy[:, 1] * lv.grid_skew
+    grid = torch.nan_to_num_(grid, nan=2.0).clamp_(-2.0, 2.0)
+    valid = ((grid.abs().amax(-1) <= 1.0) & (z > min_z) & lv.depth_ok).to(Y.dtype)
+    vals = torch.nn.functional.grid_sample(lv.I_f_stack, grid, mode="bilinear", padding_mode="zeros",
+                                           align_corners=True)  # (B,3,H,W)
+    abv = ab.view(B, 2, 1, 1)
+    r = (vals[:, 0] - torch.addcmul(abv[:, 1], abv[:, 0], lv.I_kf)).mul_(valid)
+    return _Warp(r, valid, Y, xy, iz, vals[:, 1:])
+
+
+def _jacobian(lv: _Level, w: _Warp) -> Tensor:
+    """[∂r/∂(v, ω, a, b), r] with ∂r/∂v = ∇I·∂Π/∂Y, ∂r/∂ω = Y × ∂r/∂v (T ← exp(δ)T), ∂r/∂a = −I_kf, ∂r/∂b = −1,
+    written into the level's buffer: -> (B,H,9,W), row k = J[:, :, k]."""
+    fx, s, fy = lv.f.unbind(1)
+    x, y, z = w.Y.unbind(1)
+    xn, yn = w.xy.unbind(1)
+    gx, gy = w.grad.unbind(1)
+    J = lv.J
+    # ∂Π/∂Y rows: du = [fx, s, −(fx x + s y)/z] / z, dv = [0, fy, −fy y/z] / z, contracted with ∇I
+    Jx = torch.mul(gx * fx, w.iz, out=J[:, :, 0])
+    Jy = torch.mul(torch.addcmul(gx * s, gy, fy) if lv.grid_skew is not None else gy * fy, w.iz, out=J[:, :, 1])
+    Jz = torch.neg(torch.addcmul(Jx * xn, Jy, yn), out=J[:, :, 2])
+    torch.addcmul(y * Jz, z, Jy, value=-1.0, out=J[:, :, 3])
+    torch.addcmul(z * Jx, x, Jz, value=-1.0, out=J[:, :, 4])
+    torch.addcmul(x * Jy, y, Jx, value=-1.0, out=J[:, :, 5])
+    J[:, :, 8] = w.r
     return J
 
 
-def _objective(r, valid, W, ab, params: TrackingParams):
-    """Eq. (5): Σ_V W huber(r) / |V| + w[(a−1)² + b²], and |V|: -> (cost (B,), |V| (B,))."""
-    n = valid.sum(-1)
-    data = (W * huber_loss(r, params.huber_delta)).sum(-1) / n.clamp_min(1).to(r.dtype)  # r = 0 outside V
-    reg = params.w_affine * ((ab[:, 0] - 1) ** 2 + ab[:, 1] ** 2)
-    cost = torch.where(n > 0, data + reg, torch.full_like(data, float("inf")))
-    return cost, n
+def _sums(w: _Warp, W: Tensor, params: TrackingParams) -> np.ndarray:
+    """(|V|, Σ_V W huber(r)) per element, float64 numpy: -> (B, 2)."""
+    B = W.shape[0]
+    ar = w.r.abs()
+    m = ar.clamp_max(params.huber_delta)
+    loss = m.mul_(torch.sub(ar, m, alpha=0.5)).mul_(W)  # huber(r) = m(|r| − m/2), r = 0 outside V
+    return torch.stack([w.valid.reshape(B, -1).sum(-1), loss.reshape(B, -1).sum(-1)], 1).cpu().double().numpy()
 
 
-def _abs_error(r, valid, W):
+def _cost_np(sums: np.ndarray, ab: np.ndarray, params: TrackingParams) -> np.ndarray:
+    """Eq. (5) from _sums: Σ_V W huber(r) / |V| + w[(a−1)² + b²], inf where |V| = 0: -> (B,) float64."""
+    n, data = sums[:, 0], sums[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cost = data / n + params.w_affine * ((ab[:, 0] - 1.0) ** 2 + ab[:, 1] ** 2)
+    return np.where(n > 0, cost, np.inf)
+
+
+def _objective(w: _Warp, W: Tensor, ab: Tensor, params: TrackingParams):
+    """Eq. (5): Σ_V W huber(r) / |V| + w[(a−1)² + b²], and |V|: -> (cost (B,), |V| (B,) int64), torch."""
+    sums = _sums(w, W, params)
+    cost = _cost_np(sums, ab.detach().cpu().double().numpy(), params)
+    return (torch.from_numpy(cost).to(W.device, W.dtype),
+            torch.from_numpy(np.rint(sums[:, 0]).astype(np.int64)).to(W.device))
+
+
+def _abs_error(w: _Warp, W: Tensor):
     """Mean weighted absolute residual Σ_V W |r| / |V|: -> (B,)."""
-    return (W * r.abs()).sum(-1) / valid.sum(-1).clamp_min(1).to(r.dtype)
+    B = W.shape[0]
+    return (W * w.r.abs()).reshape(B, -1).sum(-1) / w.valid.reshape(B, -1).sum(-1).clamp_min(1.0)
 
 
-def _normal_equations(lv: _Level, r, valid, Y, grad, ab, params: TrackingParams):
-    """IRLS Gauss-Newton system H = JᵀΩJ/|V| + 2w·E_ab, g = JᵀΩr/|V| + 2w(a−1, b), Ω = W·huber weight:
-    -> H (B,8,8), g (B,8)."""
-    Jr = _jacobian(lv, r, Y, grad)
-    omega = lv.W * huber_weight(r, params.huber_delta) * valid
-    acc = torch.float64 if params.accumulate_float64 else Jr.dtype
-    Jr = Jr.to(acc)
-    A = (Jr * omega.to(acc)[..., None]).transpose(1, 2) @ Jr  # (B,9,9) = [[H, g], [g^T, r^T Ω r]]
-    A = A / valid.sum(-1).clamp_min(1).to(acc)[:, None, None]
-    H, g = A[:, :8, :8].clone(), A[:, :8, 8].clone()
+def _normal_equations(lv: _Level, w: _Warp, ab: np.ndarray, params: TrackingParams):
+    """IRLS Gauss-Newton system H = JᵀΩJ/|V| + 2w·E_ab, g = JᵀΩr/|V| + 2w(a−1, b), Ω = W·huber weight on V:
+    -> H (B,8,8), g (B,8), float64 numpy (per-row partial sums in the working dtype unless accumulate_float64)."""
+    B, H_, W_ = lv.shape
+    J = _jacobian(lv, w)
+    omega = lv.W * w.valid * huber_weight(w.r, params.huber_delta)
+    Jw = J * omega[:, :, None, :]
+    if params.accumulate_float64:
+        J, Jw = J.double(), Jw.double()
+    A = torch.bmm(Jw.view(B * H_, 9, W_), J.view(B * H_, 9, W_).transpose(1, 2))  # rows of [[H, g], [gᵀ, rᵀΩr]]
+    A = A.view(B, H_, 9, 9).double().sum(1).cpu().numpy()
+    n = w.valid.reshape(B, -1).sum(-1).clamp_min(1.0).cpu().double().numpy()
+    A = A / n[:, None, None]
+    Hm, g = A[:, :8, :8].copy(), A[:, :8, 8].copy()
     w2 = 2.0 * params.w_affine
-    H[:, 6, 6] += w2
-    H[:, 7, 7] += w2
-    g[:, 6] += w2 * (ab[:, 0].to(acc) - 1)
-    g[:, 7] += w2 * ab[:, 1].to(acc)
-    return H, g
+    Hm[:, 6, 6] += w2
+    Hm[:, 7, 7] += w2
+    g[:, 6] += w2 * (ab[:, 0] - 1.0)
+    g[:, 7] += w2 * ab[:, 1]
+    return Hm, g
 
 
-def _select(mask: Tensor, new: Tensor, old: Tensor) -> Tensor:
-    """Per batch element new where mask else old (shortcut when all or none): mask (B,) -> like new."""
-    if bool(mask.all()):
+def _select(mask: np.ndarray, new, old):
+    """Per batch element new where mask else old (shortcut when all or none): mask (B,) bool numpy -> like new.
+    Works on tensors, numpy arrays and _Warp tuples."""
+    if mask.all():
         return new
-    if not bool(mask.any()):
+    if not mask.any():
         return old
-    return torch.where(mask.view(-1, *([1] * (new.dim() - 1))), new, old)
+    if isinstance(new, tuple):
+        return type(new)(*(_select(mask, a, b) for a, b in zip(new, old)))
+    if isinstance(new, np.ndarray):
+        return np.where(mask.reshape(-1, *([1] * (new.ndim - 1))), new, old)
+    m = torch.from_numpy(mask).to(new.device).view(-1, *([1] * (new.dim() - 1)))
+    return torch.where(m, new, old)
 
 
-def _solve(H: Tensor, g: Tensor, lam: Tensor) -> Tensor:
-    """Damped step δ = −(H + λ diag(H))⁻¹ g (λ = 0: Gauss-Newton), safe for singular H: -> (B,8)."""
-    d = torch.diagonal(H, dim1=-2, dim2=-1)
-    eps = 1e-12 * d.abs().amax(-1, keepdim=True).clamp_min(1e-30)
-    Hd = H + torch.diag_embed(d * lam[:, None] + eps)
-    sol, info = torch.linalg.solve_ex(Hd, -g[..., None])
-    sol = sol[..., 0]
-    ok = (info == 0) & torch.isfinite(sol).all(-1)
-    return torch.where(ok[:, None], sol, torch.zeros_like(sol))
+def _increment(H: np.ndarray, g: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Damped step δ = −(H + λ diag(H))⁻¹ g (λ = 0: Gauss-Newton; 0 where H is singular) and its pose increment:
+    H (B,8,8), g (B,8), λ (B,) -> (exp(δ_{0:6}) (B,4,4), δ (B,8)), float64 numpy.
+
+    The 8x8 solves and exponentials run in numpy on the host whatever the device: as torch calls on (B,8)-sized
+    tensors they cost more than the pixel work of a coarse level."""
+    d = np.diagonal(H, axis1=-2, axis2=-1)
+    eps = 1e-12 * np.maximum(np.abs(d).max(-1, keepdims=True), 1e-30)
+    Hd = H + (d * lam[:, None] + eps)[:, :, None] * np.eye(8)
+    sol = np.zeros_like(g)
+    for i in range(H.shape[0]):
+        try:
+            sol[i] = -np.linalg.solve(Hd[i], g[i])
+        except np.linalg.LinAlgError:
+            pass
+    sol[~np.isfinite(sol).all(-1)] = 0.0
+    return _se3_exp_np(sol[:, :6]), sol
+
+
+def _se3_exp_np(xi: np.ndarray) -> np.ndarray:
+    """SE(3) exponential (as geometry.se3_exp) in numpy float64: (B,6) -> (B,4,4)."""
+    v, w = xi[:, :3], xi[:, 3:]
+    t2 = (w * w).sum(-1)
+    small = t2 < 1e-4
+    t2s = np.where(small, 1.0, t2)
+    t = np.sqrt(t2s)
+    A = np.where(small, 1 - t2 / 6 * (1 - t2 / 20), np.sin(t) / t)
+    Bc = np.where(small, 0.5 - t2 / 24 * (1 - t2 / 30), (1 - np.cos(t)) / t2s)
+    C = np.where(small, 1.0 / 6 - t2 / 120 * (1 - t2 / 42), (t - np.sin(t)) / (t2s * t))
+    Wm = np.zeros((xi.shape[0], 3, 3))
+    Wm[:, 0, 1], Wm[:, 0, 2], Wm[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    Wm[:, 1, 0], Wm[:, 2, 0], Wm[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    W2 = Wm @ Wm
+    eye = np.eye(3)
+    T = np.zeros((xi.shape[0], 4, 4))
+    T[:, :3, :3] = eye + A[:, None, None] * Wm + Bc[:, None, None] * W2
+    T[:, :3, 3] = ((eye + Bc[:, None, None] * Wm + C[:, None, None] * W2) @ v[:, :, None])[:, :, 0]
+    T[:, 3, 3] = 1.0
+    return T
 
 
 def photometric_cost(I_f, I_kf, inv_depth, K, T_f_kf, ab=None, weights=None, params: TrackingParams | None = None):
@@ -289,16 +392,16 @@ def photometric_cost(I_f, I_kf, inv_depth, K, T_f_kf, ab=None, weights=None, par
     if weights is None:
         weights = torch.ones_like(I_kf)
     lv = _build_levels(I_f, I_kf, inv_depth, K.to(dt), weights, 1)[0]
-    r, valid, _, _ = _residuals(lv, T_f_kf.to(dt), ab.to(dt), params.min_z)
-    cost, n = _objective(r, valid, lv.W, ab.to(dt), params)
-    return cost, n, _abs_error(r, valid, lv.W)
+    w = _residuals(lv, T_f_kf.to(dt), ab.to(dt), params.min_z)
+    cost, n = _objective(w, lv.W, ab.to(dt), params)
+    return cost, n, _abs_error(w, lv.W)
 
 
 # --------------------------------------------------------------------------------------------------------------
 # the solver
 
 
-def _check_inputs(I_f, I_kf, inv_depth, K, weights, T_init, ab_init):
+def _check_inputs(I_f, I_kf, inv_depth, K, weights, T_init, ab_init, guesses):
     """Raise ValueError on inconsistent shapes."""
     if I_f.dim() != 3:
         raise ValueError(f"track: images must be (B,H,W) gray, got I_f {tuple(I_f.shape)}")
@@ -312,45 +415,80 @@ def _check_inputs(I_f, I_kf, inv_depth, K, weights, T_init, ab_init):
         raise ValueError(f"track: T_f_kf_init must be {(B, 4, 4)}, got {tuple(T_init.shape)}")
     if ab_init is not None and tuple(ab_init.shape) != (B, 2):
         raise ValueError(f"track: ab_init must be {(B, 2)}, got {tuple(ab_init.shape)}")
+    if guesses is not None and (guesses.dim() != 4 or tuple(guesses.shape[1:]) != (B, 4, 4)):
+        raise ValueError(f"track: extra_guesses must be (C, {B}, 4, 4), got {tuple(guesses.shape)}")
 
 
-def _align_level(lv: _Level, T, ab, active, n_iter, params: TrackingParams, iters_used):
-    """Inner loop at one level: IRLS GN/LM with per-element convergence: -> (T (B,4,4), ab (B,2)); counts iterations."""
+def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, n_iter: int, params: TrackingParams,
+                 iters_used: np.ndarray):
+    """Inner loop at one level: IRLS GN/LM with per-element convergence. The controller state lives on the host
+    in float64 numpy (T (B,4,4), ab (B,2), active (B,) bool); the pixel work runs in torch on the level's device.
+    -> (T, ab, cost (B,)); adds the iterations used to iters_used (B,) int64 in place."""
     lm = params.solver == "lm"
     B = T.shape[0]
-    lam = torch.full((B,), params.lm_lambda0 if lm else 0.0, dtype=torch.float64, device=T.device)
-    r, valid, Y, grad = _residuals(lv, T, ab, params.min_z)
-    cost, n = _objective(r, valid, lv.W, ab, params)
-    running = active & (n > 0)
-    if not bool(running.any()):
-        return T, ab
-    H, g = _normal_equations(lv, r, valid, Y, grad, ab, params)
+    dt, dev = lv.I_kf.dtype, lv.I_kf.device
+
+    def to_t(x):
+        return torch.from_numpy(x).to(dev, dt)
+
+    lam = np.full(B, params.lm_lambda0 if lm else 0.0)
+    w = _residuals(lv, to_t(T), to_t(ab), params.min_z)
+    sums = _sums(w, lv.W, params)
+    cost = _cost_np(sums, ab, params)
+    running = active & (sums[:, 0] > 0)
+    if not running.any() or n_iter == 0:
+        return T, ab, cost
+    H, g = _normal_equations(lv, w, ab, params)
+    eye = np.eye(4)
     for _ in range(n_iter):
-        delta = _solve(H, g, lam)
-        delta = torch.where(running[:, None], delta, torch.zeros_like(delta))
-        T_new = G.se3_exp(delta[:, :6]).to(T.dtype) @ T
-        ab_new = ab + delta[:, 6:].to(ab.dtype)
-        r_n, valid_n, Y_n, grad_n = _residuals(lv, T_new, ab_new, params.min_z)
-        cost_n, n_n = _objective(r_n, valid_n, lv.W, ab_new, params)
-        accept = running & (cost_n <= cost) & (n_n > 0) & torch.isfinite(cost_n)
-        iters_used += running.to(iters_used.dtype)
-        rel_dec = (cost - cost_n) / cost.clamp_min(1e-30)
-        step_small = torch.linalg.vector_norm(delta, dim=-1) < params.step_tol
+        dT, delta = _increment(H, g, lam)
+        dT[~running] = eye
+        delta[~running] = 0.0
+        T_new = dT @ T
+        ab_new = ab + delta[:, 6:]
+        w_n = _residuals(lv, to_t(T_new), to_t(ab_new), params.min_z)
+        sums_n = _sums(w_n, lv.W, params)
+        cost_n = _cost_np(sums_n, ab_new, params)
+        with np.errstate(invalid="ignore"):
+            accept = running & (cost_n <= cost) & (sums_n[:, 0] > 0) & np.isfinite(cost_n)
+            rel_dec = (cost - cost_n) / np.maximum(cost, 1e-30)
+        iters_used += running
+        step_small = np.linalg.norm(delta, axis=-1) < params.step_tol
         T, ab, cost = _select(accept, T_new, T), _select(accept, ab_new, ab), _select(accept, cost_n, cost)
-        r, valid = _select(accept, r_n, r), _select(accept, valid_n, valid)
-        Y, grad = _select(accept, Y_n, Y), _select(accept, grad_n, grad)
-        if lm:
-            lam = torch.where(accept, lam * 0.5, torch.where(running, lam * 4.0, lam))
-            done = step_small | (accept & (rel_dec < params.rel_cost_tol)) | (lam > 1e8)
-        else:
-            done = step_small | ~accept | (rel_dec < params.rel_cost_tol)
+        w = _select(accept, w_n, w)
+        with np.errstate(invalid="ignore"):
+            if lm:
+                lam = np.where(accept, lam * 0.5, np.where(running, lam * 4.0, lam))
+                done = step_small | (accept & (rel_dec < params.rel_cost_tol)) | (lam > 1e8)
+            else:
+                done = step_small | ~accept | (rel_dec < params.rel_cost_tol)
         running = running & ~done
-        if not bool(running.any()):
+        if not running.any():
             break
-        if bool(accept.any()):
-            H_n, g_n = _normal_equations(lv, r, valid, Y, grad, ab, params)
+        if accept.any():
+            H_n, g_n = _normal_equations(lv, w, ab, params)
             H, g = _select(accept, H_n, H), _select(accept, g_n, g)
-    return T, ab
+    return T, ab, cost
+
+
+def chunk_size(batch: int, pixels: int, device: torch.device, cap: int) -> int:
+    """Batch elements processed at once: all on a GPU or with cap 0, else enough to hold about ``cap`` pixels
+    (at least one): eager torch on the CPU streams every intermediate through memory, so a working set that fits
+    in the caches is faster per element than one large batch."""
+    if device.type != "cpu" or cap <= 0:
+        return batch
+    return max(1, min(batch, cap // max(pixels, 1)))
+
+
+def _align_chunked(lv: _Level, T, ab, active, n_iter, params: TrackingParams, iters_used):
+    """_align_level over cache-sized chunks of the batch (see chunk_size); the same numbers as one call."""
+    B, H, W = lv.shape
+    c = chunk_size(B, H * W, lv.I_kf.device, params.cpu_chunk_pixels)
+    if c >= B:
+        return _align_level(lv, T, ab, active, n_iter, params, iters_used)
+    parts = [_align_level(lv.narrow(s, min(c, B - s)), T[s : s + c], ab[s : s + c], active[s : s + c], n_iter, params,
+                          iters_used[s : s + c]) for s in range(0, B, c)]
+    return tuple(np.concatenate(x) for x in zip(*parts))
 
 
 def track(
@@ -362,12 +500,17 @@ def track(
     T_f_kf_init: Tensor | None = None,
     ab_init: Tensor | None = None,
     params: TrackingParams | None = None,
+    extra_guesses: Tensor | None = None,
 ) -> TrackingResult:
     """Eq. (5) direct alignment of B (frame, keyframe) pairs: I_f, I_kf, inv_depth_kf (μ), weights (W = α/(α+β))
     all (B,H,W), K (B,3,3), T_f_kf_init (B,4,4) (identity if None), ab_init (B,2) ((1, 0) if None)
-    -> TrackingResult. Computes in float32 on the inputs' device."""
+    -> TrackingResult. Computes in float32 on the inputs' device.
+
+    extra_guesses (C,B,4,4): further initial poses (like DSO's several motion guesses). All C + 1 starts are
+    aligned on the coarsest ``params.multistart_levels`` levels; per element the one of lowest cost there goes on
+    to the finer levels, and the failure tests compare against that start."""
     params = params or TrackingParams()
-    _check_inputs(I_f, I_kf, inv_depth_kf, K, weights, T_f_kf_init, ab_init)
+    _check_inputs(I_f, I_kf, inv_depth_kf, K, weights, T_f_kf_init, ab_init, extra_guesses)
     dev, dt = I_f.device, torch.float32
     B, H, W = I_f.shape
     if min(H, W) < 2**params.pyramid_levels:
@@ -376,53 +519,71 @@ def track(
     K = K.to(dev, dt)
     weights = torch.ones_like(I_kf) if weights is None else weights.to(dev, dt)
     weights = torch.where(torch.isfinite(weights), weights.clamp_min(0), torch.zeros_like(weights))
-    T0 = torch.eye(4, dtype=dt, device=dev).expand(B, 4, 4) if T_f_kf_init is None else T_f_kf_init.to(dev, dt)
-    ab0 = torch.tensor([1.0, 0.0], dtype=dt, device=dev).expand(B, 2) if ab_init is None else ab_init.to(dev, dt)
-    T, ab = T0.clone(), ab0.clone()
+    eye = torch.eye(4, dtype=dt, device=dev).expand(B, 4, 4)
+    ab_id = torch.tensor([1.0, 0.0], dtype=dt, device=dev).expand(B, 2)
+    T0 = eye if T_f_kf_init is None else T_f_kf_init.to(dev, dt)
+    ab0 = ab_id if ab_init is None else ab_init.to(dev, dt)
 
     levels = _build_levels(I_f, I_kf, mu, K, weights, params.pyramid_levels)
-    depth_ok0 = levels[0].depth_ok
-    n_depth = depth_ok0.sum(-1)
-    init_finite = torch.isfinite(T0).all(-1).all(-1) & torch.isfinite(ab0).all(-1)
-    active = (n_depth > 0) & init_finite
-    T = torch.where(init_finite[:, None, None], T, torch.eye(4, dtype=dt, device=dev).expand(B, 4, 4))
-    ab = torch.where(init_finite[:, None], ab, torch.tensor([1.0, 0.0], dtype=dt, device=dev).expand(B, 2))
+    depth_ok0 = levels[0].depth_ok > 0
+    n_depth = depth_ok0.reshape(B, -1).sum(-1)
+    ab_finite = torch.isfinite(ab0).all(-1)
+    starts = [T0] + ([] if extra_guesses is None else list(extra_guesses.to(dev, dt).unbind(0)))
+    C = len(starts)
+    Ts = torch.cat(starts)  # (C·B,4,4)
+    init_finite = torch.isfinite(Ts).all(-1).all(-1) & ab_finite.repeat(C)
+    Ts = torch.where(init_finite[:, None, None], Ts, eye.repeat(C, 1, 1))
+    abs_ = torch.where(init_finite[:, None], ab0.repeat(C, 1), ab_id.repeat(C, 1))
+    active = (n_depth > 0).repeat(C) & init_finite
 
-    r0, valid0, _, _ = _residuals(levels[0], T, ab, params.min_z)
-    cost_init, _ = _objective(r0, valid0, levels[0].W, ab, params)
-
-    iters = torch.zeros(B, dtype=torch.int64, device=dev)
-    for lvl in reversed(range(params.pyramid_levels)):
+    iters = np.zeros(C * B, dtype=np.int64)
+    Ts_np, ab_np = Ts.double().cpu().numpy(), abs_.double().cpu().numpy()
+    act_np = active.cpu().numpy()
+    n_multi = min(params.multistart_levels, params.pyramid_levels) if C > 1 else 0
+    lvl_order = list(reversed(range(params.pyramid_levels)))
+    for lvl in lvl_order[:n_multi]:
         n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
-        T, ab = _align_level(levels[lvl], T, ab, active, n_iter, params, iters)
+        Ts_np, ab_np, cost_c = _align_chunked(levels[lvl].repeat(C), Ts_np, ab_np, act_np, n_iter, params, iters)
+    if C > 1:
+        cost_c = np.where(act_np, cost_c, np.inf).reshape(C, B)
+        sel = cost_c.argmin(0) * B + np.arange(B)
+        Ts_np, ab_np, act_np = Ts_np[sel], ab_np[sel], act_np[sel]
+        sel_t = torch.from_numpy(sel).to(dev)
+        T0, active, init_finite = torch.cat(starts)[sel_t], active[sel_t], init_finite[sel_t]
+        iters = iters.reshape(C, B).sum(0)
+    for lvl in lvl_order[n_multi:]:
+        n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
+        Ts_np, ab_np, _ = _align_chunked(levels[lvl], Ts_np, ab_np, act_np, n_iter, params, iters)
+    T = torch.from_numpy(Ts_np).to(dev, dt)
+    ab = torch.from_numpy(ab_np).to(dev, dt)
+    iters = torch.from_numpy(iters).to(dev)
 
-    r, valid, _, _ = _residuals(levels[0], T, ab, params.min_z)
-    cost, n_valid = _objective(r, valid, levels[0].W, ab, params)
-    abs_err = _abs_error(r, valid, levels[0].W)
+    T0s = torch.where(init_finite[:, None, None], T0, eye)
+    w0 = _residuals(levels[0], T0s, torch.where(init_finite[:, None], ab0, ab_id), params.min_z)
+    cost_init, _ = _objective(w0, levels[0].W, ab0, params)
+    wf = _residuals(levels[0], T, ab, params.min_z)
+    cost, n_valid = _objective(wf, levels[0].W, ab, params)
+    abs_err = _abs_error(wf, levels[0].W)
     valid_ratio = n_valid.to(dt) / n_depth.clamp_min(1).to(dt)
 
-    median_depth = _median_depth(mu, depth_ok0.reshape(B, H, W))
+    median_depth = _median_depth(mu, depth_ok0)
     dt_norm = torch.linalg.vector_norm(T[:, :3, 3] - T0[:, :3, 3], dim=-1)
     R_rel = T[:, :3, :3] @ T0[:, :3, :3].transpose(-1, -2)
     rot_deg = torch.rad2deg(torch.linalg.vector_norm(G.so3_log(R_rel), dim=-1))
 
     frame_std = I_f.reshape(B, -1).std(dim=1)
+    stats = torch.stack([n_depth.to(dt), init_finite.to(dt),
+                         (torch.isfinite(T).all(-1).all(-1) & torch.isfinite(ab).all(-1)).to(dt),
+                         valid_ratio, cost, cost_init, dt_norm, median_depth, rot_deg, frame_std, ab[:, 0]],
+                        dim=1).cpu().tolist()
     reasons = []
-    for i in range(B):
+    for s in stats:
         reasons.append(
             _failure_reason(
-                n_depth=int(n_depth[i]),
-                init_finite=bool(init_finite[i]),
-                finite=bool(torch.isfinite(T[i]).all() and torch.isfinite(ab[i]).all()),
-                cost_finite=bool(torch.isfinite(cost[i])),
-                valid_ratio=float(valid_ratio[i]),
-                cost=float(cost[i]),
-                cost_init=float(cost_init[i]),
-                jump=float(dt_norm[i]),
-                median_depth=float(median_depth[i]),
-                rot_deg=float(rot_deg[i]),
+                n_depth=int(s[0]), init_finite=bool(s[1]), finite=bool(s[2]), cost_finite=math.isfinite(s[4]),
+                valid_ratio=s[3], cost=s[4], cost_init=s[5], jump=s[6], median_depth=s[7], rot_deg=s[8],
                 params=params,
-            ) or _frame_failure(float(frame_std[i]), float(ab[i, 0]), params)
+            ) or _frame_failure(s[9], s[10], params)
         )
     failed = torch.tensor([bool(s) for s in reasons], dtype=torch.bool, device=dev)
     nan = torch.tensor(float("nan"), dtype=dt, device=dev)
