@@ -49,8 +49,8 @@ class TrackingParams:
     solver: str = "gn"  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
     lm_lambda0: float = 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
     min_valid_ratio: float = 0.1  # fail below this |V| / (#pixels with valid depth) at level 0, fraction
-    step_tol: float = 1e-5  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
-    rel_cost_tol: float = 1e-6  # converged when an accepted step lowers the cost by less than this fraction
+    step_tol: float = 1e-4  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
+    rel_cost_tol: float = 1e-4  # converged when an accepted step lowers the cost by less than this fraction
     min_z: float = 1e-3  # points closer than this in front of the current camera are excluded, depth units (m)
     max_translation_jump: float = 0.5  # fail if |t - t_init| exceeds this times the keyframe median depth, -
     max_rotation_jump_deg: float = 30.0  # fail if the rotation moves further than this from the guess, degrees
@@ -153,9 +153,9 @@ class _Level:
     W: Tensor  # (B,H,W) pixel weight W(p), 0 where the depth is invalid
     depth_ok: Tensor  # (B,H,W) bool, μ valid
     K: Tensor  # (B,3,3) intrinsics at this level
-    I_f_stack: Tensor  # (B,3,H,W) current frame [I, ∂I/∂u, ∂I/∂v]
+    I_f_stack: Tensor  # (B,3,H,W) current frame [I, fx·∂I/∂u, fy·∂I/∂v]
     J: Tensor  # (B,H,9,W) Jacobian buffer; rows 6 (−I_kf) and 7 (−1) are constant
-    f: Tensor  # (B,3,1,1) fx, s, fy
+    skew_ratio: Tensor  # (B,1,1) s / fx
     grid_scale: Tensor  # (B,1,1,2) (x/z, y/z) -> grid_sample coordinates (align_corners=True): scale ...
     grid_offset: Tensor  # (B,1,1,2) ... and offset
     grid_skew: Tensor | None  # (B,1,1) skew term of the grid x coordinate (None when every skew is 0)
@@ -199,9 +199,9 @@ def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l) -> _Level:
         W=torch.where(ok_l, W_l, torch.zeros_like(W_l)).contiguous(),
         depth_ok=ok_l,
         K=K_l,
-        I_f_stack=torch.stack([I_f_l, gx, gy], dim=1),
+        I_f_stack=torch.stack([I_f_l, gx * fx.view(B, 1, 1), gy * fy.view(B, 1, 1)], dim=1),
         J=_new_jacobian_buffer(I_kf_l),
-        f=torch.stack([fx, s, fy], 1).view(B, 3, 1, 1),
+        skew_ratio=(s / fx).view(B, 1, 1),
         grid_scale=torch.stack([fx * sx, fy * sy], 1).view(B, 1, 1, 2),
         grid_offset=torch.stack([cx * sx - 1.0, cy * sy - 1.0], 1).view(B, 1, 1, 2),
         grid_skew=(s * sx).view(B, 1, 1) if bool((s != 0).any()) else None,
@@ -227,59 +227,69 @@ class _Warp(NamedTuple):
     """The warp of every keyframe pixel and what was sampled there, all (B,H,W) unless noted."""
 
     r: Tensor  # residual I_f(Π(p)) − (a I_kf + b), 0 outside V
+    ar: Tensor  # |r|
     valid: Tensor  # 1.0 on V (depth ok, in front by more than min_z, 2x2 support inside I_f), else 0.0
     Y: Tensor  # (B,3,H,W) the point in the current camera, Y = T X
     xy: Tensor  # (B,2,H,W) (x/z, y/z)
     iz: Tensor  # 1/z (z clamped at min_z)
-    grad: Tensor  # (B,2,H,W) ∇I_f at Π(p), per pixel of this level
+    grad: Tensor  # (B,2,H,W) (fx ∂I_f/∂u, fy ∂I_f/∂v) at Π(p), per pixel of this level
 
 
 def _residuals(lv: _Level, T: Tensor, ab: Tensor, min_z: float) -> _Warp:
     """Warp of eq. (3)-(4), Y = R X + t, Π(p) = K Y / z, and r = I_f(Π(p)) − (a I_kf + b) on V: T (B,4,4),
     ab (B,2), both in the level's dtype."""
     B, H, W = lv.shape
-    Y = torch.baddbmm(T[:, :3, 3:], T[:, :3, :3], lv.X).view(B, 3, H, W)
+    R, t = T[:, :3, :3], T[:, :3, 3:]
+    if H * W >= 16384:
+        Y = torch.baddbmm(t, R, lv.X)
+    else:  # tiny GEMMs cost more than three broadcast multiply-adds
+        X = lv.X
+        Y = torch.addcmul(t, R[:, :, 0:1], X[:, 0:1])
+        Y.addcmul_(R[:, :, 1:2], X[:, 1:2]).addcmul_(R[:, :, 2:3], X[:, 2:3])
+    Y = Y.view(B, 3, H, W)
     z = Y[:, 2]
     iz = z.clamp_min(min_z).reciprocal_()
     xy = Y[:, :2] * iz[:, None]
     grid = torch.addcmul(lv.grid_offset, xy.permute(0, 2, 3, 1), lv.grid_scale)  # (B,H,W,2)
     if lv.grid_skew is not None:
         grid[..., 0] += xy[:, 1] * lv.grid_skew
-    grid = torch.nan_to_num_(grid, nan=2.0).clamp_(-2.0, 2.0)
+    grid.clamp_(-2.0, 2.0)  # T and X are finite (checked by the callers), so is the grid
     valid = ((grid.abs().amax(-1) <= 1.0) & (z > min_z) & lv.depth_ok).to(Y.dtype)
     vals = torch.nn.functional.grid_sample(lv.I_f_stack, grid, mode="bilinear", padding_mode="zeros",
                                            align_corners=True)  # (B,3,H,W)
     abv = ab.view(B, 2, 1, 1)
     r = (vals[:, 0] - torch.addcmul(abv[:, 1], abv[:, 0], lv.I_kf)).mul_(valid)
-    return _Warp(r, valid, Y, xy, iz, vals[:, 1:])
+    return _Warp(r, r.abs(), valid, Y, xy, iz, vals[:, 1:])
 
 
 def _jacobian(lv: _Level, w: _Warp) -> Tensor:
     """[∂r/∂(v, ω, a, b), r] with ∂r/∂v = ∇I·∂Π/∂Y, ∂r/∂ω = Y × ∂r/∂v (T ← exp(δ)T), ∂r/∂a = −I_kf, ∂r/∂b = −1,
     written into the level's buffer: -> (B,H,9,W), row k = J[:, :, k]."""
-    fx, s, fy = lv.f.unbind(1)
     x, y, z = w.Y.unbind(1)
     xn, yn = w.xy.unbind(1)
-    gx, gy = w.grad.unbind(1)
+    gx, gy = w.grad.unbind(1)  # fx ∂I/∂u, fy ∂I/∂v
     J = lv.J
+    J0, J1, J2, J3, J4, J5 = (J[:, :, k] for k in range(6))
     # ∂Π/∂Y rows: du = [fx, s, −(fx x + s y)/z] / z, dv = [0, fy, −fy y/z] / z, contracted with ∇I
-    Jx = torch.mul(gx * fx, w.iz, out=J[:, :, 0])
-    Jy = torch.mul(torch.addcmul(gx * s, gy, fy) if lv.grid_skew is not None else gy * fy, w.iz, out=J[:, :, 1])
-    Jz = torch.neg(torch.addcmul(Jx * xn, Jy, yn), out=J[:, :, 2])
-    torch.addcmul(y * Jz, z, Jy, value=-1.0, out=J[:, :, 3])
-    torch.addcmul(z * Jx, x, Jz, value=-1.0, out=J[:, :, 4])
-    torch.addcmul(x * Jy, y, Jx, value=-1.0, out=J[:, :, 5])
+    torch.mul(gx, w.iz, out=J0)
+    if lv.grid_skew is not None:
+        torch.mul(torch.addcmul(gy, gx, lv.skew_ratio), w.iz, out=J1)
+    else:
+        torch.mul(gy, w.iz, out=J1)
+    torch.mul(J0, xn, out=J2).addcmul_(J1, yn).neg_()
+    torch.mul(y, J2, out=J3).addcmul_(z, J1, value=-1.0)
+    torch.mul(z, J0, out=J4).addcmul_(x, J2, value=-1.0)
+    torch.mul(x, J1, out=J5).addcmul_(y, J0, value=-1.0)
     J[:, :, 8] = w.r
     return J
 
 
 def _sums(w: _Warp, W: Tensor, params: TrackingParams) -> np.ndarray:
     """(|V|, Σ_V W huber(r)) per element, float64 numpy: -> (B, 2)."""
-    B = W.shape[0]
-    ar = w.r.abs()
-    m = ar.clamp_max(params.huber_delta)
-    loss = m.mul_(torch.sub(ar, m, alpha=0.5)).mul_(W)  # huber(r) = m(|r| − m/2), r = 0 outside V
-    return torch.stack([w.valid.reshape(B, -1).sum(-1), loss.reshape(B, -1).sum(-1)], 1).cpu().double().numpy()
+    m = w.ar.clamp_max(params.huber_delta)
+    loss = m.mul_(torch.sub(w.ar, m, alpha=0.5)).mul_(W)  # huber(r) = m(|r| − m/2), r = 0 outside V
+    out = torch.stack([w.valid.sum((1, 2)), loss.sum((1, 2))], 1)
+    return out.cpu().numpy().astype(np.float64)
 
 
 def _cost_np(sums: np.ndarray, ab: np.ndarray, params: TrackingParams) -> np.ndarray:
@@ -304,19 +314,19 @@ def _abs_error(w: _Warp, W: Tensor):
     return (W * w.r.abs()).reshape(B, -1).sum(-1) / w.valid.reshape(B, -1).sum(-1).clamp_min(1.0)
 
 
-def _normal_equations(lv: _Level, w: _Warp, ab: np.ndarray, params: TrackingParams):
-    """IRLS Gauss-Newton system H = JᵀΩJ/|V| + 2w·E_ab, g = JᵀΩr/|V| + 2w(a−1, b), Ω = W·huber weight on V:
-    -> H (B,8,8), g (B,8), float64 numpy (per-row partial sums in the working dtype unless accumulate_float64)."""
+def _normal_equations(lv: _Level, w: _Warp, n_valid: np.ndarray, ab: np.ndarray, params: TrackingParams):
+    """IRLS Gauss-Newton system H = JᵀΩJ/|V| + 2w·E_ab, g = JᵀΩr/|V| + 2w(a−1, b), Ω = W·huber weight on V
+    (huber weight δ / max(|r|, δ)): n_valid (B,) |V| -> H (B,8,8), g (B,8), float64 numpy (per-row partial sums in
+    the working dtype unless accumulate_float64)."""
     B, H_, W_ = lv.shape
     J = _jacobian(lv, w)
-    omega = lv.W * w.valid * huber_weight(w.r, params.huber_delta)
+    omega = (lv.W * w.valid).div_(w.ar.clamp_min(params.huber_delta))  # Ω / δ
     Jw = J * omega[:, :, None, :]
     if params.accumulate_float64:
         J, Jw = J.double(), Jw.double()
     A = torch.bmm(Jw.view(B * H_, 9, W_), J.view(B * H_, 9, W_).transpose(1, 2))  # rows of [[H, g], [gᵀ, rᵀΩr]]
-    A = A.view(B, H_, 9, 9).double().sum(1).cpu().numpy()
-    n = w.valid.reshape(B, -1).sum(-1).clamp_min(1.0).cpu().double().numpy()
-    A = A / n[:, None, None]
+    A = A.view(B, H_, 9, 9).sum(1, dtype=torch.float64).cpu().numpy()
+    A *= (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]
     Hm, g = A[:, :8, :8].copy(), A[:, :8, 8].copy()
     w2 = 2.0 * params.w_affine
     Hm[:, 6, 6] += w2
@@ -350,12 +360,15 @@ def _increment(H: np.ndarray, g: np.ndarray, lam: np.ndarray) -> tuple[np.ndarra
     d = np.diagonal(H, axis1=-2, axis2=-1)
     eps = 1e-12 * np.maximum(np.abs(d).max(-1, keepdims=True), 1e-30)
     Hd = H + (d * lam[:, None] + eps)[:, :, None] * np.eye(8)
-    sol = np.zeros_like(g)
-    for i in range(H.shape[0]):
-        try:
-            sol[i] = -np.linalg.solve(Hd[i], g[i])
-        except np.linalg.LinAlgError:
-            pass
+    try:
+        sol = -np.linalg.solve(Hd, g[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:  # some element singular: solve one by one, 0 for those
+        sol = np.zeros_like(g)
+        for i in range(H.shape[0]):
+            try:
+                sol[i] = -np.linalg.solve(Hd[i], g[i])
+            except np.linalg.LinAlgError:
+                pass
     sol[~np.isfinite(sol).all(-1)] = 0.0
     return _se3_exp_np(sol[:, :6]), sol
 
@@ -363,21 +376,23 @@ def _increment(H: np.ndarray, g: np.ndarray, lam: np.ndarray) -> tuple[np.ndarra
 def _se3_exp_np(xi: np.ndarray) -> np.ndarray:
     """SE(3) exponential (as geometry.se3_exp) in numpy float64: (B,6) -> (B,4,4)."""
     v, w = xi[:, :3], xi[:, 3:]
-    t2 = (w * w).sum(-1)
+    t2 = np.einsum("ij,ij->i", w, w)
+    t = np.sqrt(t2)
+    A = np.sinc(t / np.pi)  # sin t / t
+    Bc = 0.5 * np.sinc(t / (2.0 * np.pi)) ** 2  # (1 − cos t) / t² = ½ (sin(t/2) / (t/2))²
     small = t2 < 1e-4
-    t2s = np.where(small, 1.0, t2)
-    t = np.sqrt(t2s)
-    A = np.where(small, 1 - t2 / 6 * (1 - t2 / 20), np.sin(t) / t)
-    Bc = np.where(small, 0.5 - t2 / 24 * (1 - t2 / 30), (1 - np.cos(t)) / t2s)
-    C = np.where(small, 1.0 / 6 - t2 / 120 * (1 - t2 / 42), (t - np.sin(t)) / (t2s * t))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        C = np.where(small, 1.0 / 6 - t2 / 120 * (1 - t2 / 42), (t - np.sin(t)) / (t2 * t))  # (t − sin t) / t³
     Wm = np.zeros((xi.shape[0], 3, 3))
     Wm[:, 0, 1], Wm[:, 0, 2], Wm[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
     Wm[:, 1, 0], Wm[:, 2, 0], Wm[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
     W2 = Wm @ Wm
-    eye = np.eye(3)
     T = np.zeros((xi.shape[0], 4, 4))
-    T[:, :3, :3] = eye + A[:, None, None] * Wm + Bc[:, None, None] * W2
-    T[:, :3, 3] = ((eye + Bc[:, None, None] * Wm + C[:, None, None] * W2) @ v[:, :, None])[:, :, 0]
+    T[:, :3, :3] = A[:, None, None] * Wm + Bc[:, None, None] * W2
+    T[:, :3, 3] = np.einsum("bij,bj->bi", Bc[:, None, None] * Wm + C[:, None, None] * W2, v) + v
+    T[:, 0, 0] += 1.0
+    T[:, 1, 1] += 1.0
+    T[:, 2, 2] += 1.0
     T[:, 3, 3] = 1.0
     return T
 
@@ -438,7 +453,7 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
     running = active & (sums[:, 0] > 0)
     if not running.any() or n_iter == 0:
         return T, ab, cost
-    H, g = _normal_equations(lv, w, ab, params)
+    H, g = _normal_equations(lv, w, sums[:, 0], ab, params)
     eye = np.eye(4)
     for _ in range(n_iter):
         dT, delta = _increment(H, g, lam)
@@ -455,7 +470,7 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         iters_used += running
         step_small = np.linalg.norm(delta, axis=-1) < params.step_tol
         T, ab, cost = _select(accept, T_new, T), _select(accept, ab_new, ab), _select(accept, cost_n, cost)
-        w = _select(accept, w_n, w)
+        w, sums = _select(accept, w_n, w), _select(accept, sums_n, sums)
         with np.errstate(invalid="ignore"):
             if lm:
                 lam = np.where(accept, lam * 0.5, np.where(running, lam * 4.0, lam))
@@ -466,7 +481,7 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         if not running.any():
             break
         if accept.any():
-            H_n, g_n = _normal_equations(lv, w, ab, params)
+            H_n, g_n = _normal_equations(lv, w, sums[:, 0], ab, params)
             H, g = _select(accept, H_n, H), _select(accept, g_n, g)
     return T, ab, cost
 
