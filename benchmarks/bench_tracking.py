@@ -19,15 +19,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from test_tracking import K_KITTI, T_KF_F_TRUE, make_pair, pose, pose_errors  # noqa: E402
+from test_tracking import K_KITTI, T_KF_F_TRUE, make_pair, pose, pose_errors
 
-from frontend_eval.frontend.tracking import TrackingParams, track  # noqa: E402
+from frontend_eval.frontend.tracking import TrackingParams, track
 
 
 def _inputs(B: int, device: str):
     """B copies of the scene pair with B different initial guesses: -> (I_f, I_kf, mu, K, T_init)."""
     I_kf, I_f, mu, _, _ = make_pair()
-    rep = lambda x: x.float()[None].expand(B, *x.shape).contiguous().to(device)  # noqa: E731
+    rep = lambda x: x.float()[None].expand(B, *x.shape).contiguous().to(device)
     T_true = torch.linalg.inv(T_KF_F_TRUE)
     inits = []
     for i in range(B):

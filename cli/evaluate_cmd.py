@@ -45,7 +45,12 @@ def evaluate(gt_path: str, est_path: str, fmt: str, snippet_length: int, max_dif
     import numpy as np
 
     from frontend_eval.errors import DataError
-    from frontend_eval.evaluation.ate import se3_ate, sim3_ate, summarise, zhou_ate_snippets
+    from frontend_eval.evaluation.ate import (
+        se3_ate,
+        sim3_ate,
+        summarise,
+        zhou_ate_snippets,
+    )
     from frontend_eval.trajectory_io import associate, read_trajectory
 
     t_gt, gt = read_trajectory(gt_path, fmt)
@@ -69,7 +74,7 @@ def evaluate(gt_path: str, est_path: str, fmt: str, snippet_length: int, max_dif
     sim3 = sim3_ate(gt, est)
     se3 = se3_ate(gt, est)
     result = {
-        "n_snippets": int(len(per_snippet)),
+        "n_snippets": len(per_snippet),
         "n_failed_snippets": int(stats.n_failed),
         "zhou_ate_mean": _num(stats.mean),
         "zhou_ate_std": _num(stats.std),
@@ -80,7 +85,7 @@ def evaluate(gt_path: str, est_path: str, fmt: str, snippet_length: int, max_dif
         "sim3_status": sim3.status,
         "se3_ate_rmse": _num(se3.rmse),
         "se3_status": se3.status,
-        "n_poses": int(len(gt)),
+        "n_poses": len(gt),
     }
     if as_json:
         click.echo(json.dumps(result, indent=2))

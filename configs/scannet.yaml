@@ -20,8 +20,8 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     solver: gn  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
     lm_lambda0: 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
     min_valid_ratio: 0.1  # fail below this |V| / (#pixels with valid depth) at level 0, fraction
-    step_tol: 1.0e-05  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
-    rel_cost_tol: 1.0e-06  # converged when an accepted step lowers the cost by less than this fraction
+    step_tol: 0.0001  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
+    rel_cost_tol: 0.0001  # converged when an accepted step lowers the cost by less than this fraction
     min_z: 0.001  # points closer than this in front of the current camera are excluded, depth units (m)
     max_translation_jump: 0.5  # fail if |t - t_init| exceeds this times the keyframe median depth, -
     max_rotation_jump_deg: 30.0  # fail if the rotation moves further than this from the guess, degrees

@@ -12,25 +12,25 @@ import torch
 import torch.nn.functional as F
 
 __all__ = [
+    "backproject",
+    "backproject_planar",
+    "bilinear_sample",
+    "downsample",
     "hat",
-    "vee",
-    "so3_exp",
-    "so3_log",
-    "se3_exp",
-    "se3_log",
+    "image_gradients",
     "invert_pose",
     "pixel_grid",
-    "backproject",
     "pixel_rays",
-    "backproject_planar",
-    "projected_rays",
-    "transform_points",
     "project",
-    "bilinear_sample",
-    "image_gradients",
-    "downsample",
+    "projected_rays",
     "pyramid",
     "pyramid_intrinsics",
+    "se3_exp",
+    "se3_log",
+    "so3_exp",
+    "so3_log",
+    "transform_points",
+    "vee",
 ]
 
 

@@ -115,10 +115,10 @@ def track_sequence(sequence: Sequence, setting: Setting, predictor: Predictor, c
 
     summary = {
         "sequence": sequence.name, "setting": setting.name, "predictor": predictor.name, "device": str(device),
-        "start": int(idx[0]), "frames": int(len(idx)), "keyframes": int(res.n_keyframes),
+        "start": int(idx[0]), "frames": len(idx), "keyframes": int(res.n_keyframes),
         "failed_frames": int(res.frame_failed.sum()), "first_failure": res.failure_reason or None,
         "seconds": seconds, "frames_per_second": (len(idx) - 1) / seconds if seconds > 0 else None,
-        "points": int(len(pts)), "torch_threads": torch.get_num_threads(),
+        "points": len(pts), "torch_threads": torch.get_num_threads(),
     }
     if sequence.has_poses:
         gt = sequence.poses[idx]

@@ -6,7 +6,14 @@ import re
 
 import pytest
 
-from frontend_eval.config import CONFIG_DIR, PRESET_OVERRIDES, config_from_dict, load_config, preset, preset_yaml
+from frontend_eval.config import (
+    CONFIG_DIR,
+    PRESET_OVERRIDES,
+    config_from_dict,
+    load_config,
+    preset,
+    preset_yaml,
+)
 from frontend_eval.errors import ConfigError
 
 

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from frontend_eval.frontend.depth_filter import search_range, tau2_one_pixel, update_posterior, vogiatzis_update
+from frontend_eval.frontend.depth_filter import (
+    search_range,
+    tau2_one_pixel,
+    update_posterior,
+    vogiatzis_update,
+)
 from frontend_eval.frontend.keyframe_prior import DepthState, keyframe_prior
 
 
@@ -127,7 +132,7 @@ def test_update_matches_brute_force_moment_matching(case):
 
 
 def _state(B, H, W, mu, sigma, a, b, dtype=torch.float64):
-    full = lambda v: torch.full((B, H, W), float(v), dtype=dtype)  # noqa: E731
+    full = lambda v: torch.full((B, H, W), float(v), dtype=dtype)
     return DepthState(full(mu), full(sigma**2), full(a), full(b))
 
 

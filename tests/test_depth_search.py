@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from frontend_eval.frontend.depth_search import candidate_inv_depths, discrete_depth_search
 from frontend_eval.frontend.depth_filter import search_range
+from frontend_eval.frontend.depth_search import (
+    candidate_inv_depths,
+    discrete_depth_search,
+)
 
 H, W = 60, 80
 FX = FY = 120.0
@@ -75,7 +78,7 @@ def _scene(plane, R, t, affine=(1.0, 0.0)):
     I_f = affine[0] * I_f + affine[1]
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
-    f32 = lambda a: torch.tensor(a, dtype=torch.float32)[None]  # noqa: E731
+    f32 = lambda a: torch.tensor(a, dtype=torch.float32)[None]
     return f32(I_kf), f32(I_f), f32(rho_kf), torch.tensor(T, dtype=torch.float32)[None], _K().float()[None]
 
 

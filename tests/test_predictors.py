@@ -13,8 +13,14 @@ import torch
 from frontend_eval.datasets import open_dataset
 from frontend_eval.datasets.base import Frame, Sequence
 from frontend_eval.errors import ConfigError, DataError
-from frontend_eval.predictors import (AllOnesMask, FilesPredictor, SensorPredictor, SimulatedPredictor,
-                                      SimulatedPredictorParams, make_predictor)
+from frontend_eval.predictors import (
+    AllOnesMask,
+    FilesPredictor,
+    SensorPredictor,
+    SimulatedPredictor,
+    SimulatedPredictorParams,
+    make_predictor,
+)
 from frontend_eval.predictors.simulated import drawn_scale
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"

@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from layout_fixtures import (
+    write_kitti_odometry,
+    write_kitti_raw,
+    write_scannet_scene,
+    write_tum,
+)
 
 from frontend_eval.datasets import open_dataset
-from layout_fixtures import write_kitti_odometry, write_kitti_raw, write_scannet_scene, write_tum
 
 
 @pytest.mark.parametrize("layout", ["kitti_odometry", "kitti_raw", "scannet", "tum"])

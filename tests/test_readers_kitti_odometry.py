@@ -7,12 +7,20 @@ import warnings
 
 import numpy as np
 import pytest
+from layout_fixtures import KITTI_SAMPLE, SHARED, write_kitti_odometry
 
-from frontend_eval.datasets import DATASET_KINDS, default_size, detect_kind, open_dataset
-from frontend_eval.datasets.kitti_odometry import KittiOdometryDataset, KittiOdometrySequence
+from frontend_eval.datasets import (
+    DATASET_KINDS,
+    default_size,
+    detect_kind,
+    open_dataset,
+)
+from frontend_eval.datasets.kitti_odometry import (
+    KittiOdometryDataset,
+    KittiOdometrySequence,
+)
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.labels import CITYSCAPES19
-from layout_fixtures import KITTI_SAMPLE, SHARED, write_kitti_odometry
 
 
 def test_gray_only_intrinsics_times_poses(tmp_path):

@@ -6,11 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from layout_fixtures import oxts_line, write_kitti_raw
 
-from frontend_eval.datasets import detect_kind, eigen_test_drives, eigen_test_files, open_dataset
+from frontend_eval.datasets import (
+    detect_kind,
+    eigen_test_drives,
+    eigen_test_files,
+    open_dataset,
+)
 from frontend_eval.datasets.kitti_raw import KittiRawSequence
 from frontend_eval.errors import DataError
-from layout_fixtures import oxts_line, write_kitti_raw
 
 ER = 6378137.0
 LAT0, LON0, ALT0 = 49.0, 8.4, 110.0

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from layout_fixtures import write_label_tsv, write_scannet_scene
 
 from frontend_eval.datasets import detect_kind, open_dataset
 from frontend_eval.datasets.scannet import ScanNetSequence
 from frontend_eval.errors import DataError
 from frontend_eval.labels import SCANNET20
-from layout_fixtures import write_label_tsv, write_scannet_scene
 
 
 def test_frames_sorted_numerically_and_intrinsics(tmp_path):

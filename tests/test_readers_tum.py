@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from layout_fixtures import write_tum
 
 from frontend_eval.datasets import detect_kind, open_dataset
 from frontend_eval.datasets.tum_rgbd import TumRgbdSequence, camera_from_name
 from frontend_eval.errors import ConfigError, DataError
-from layout_fixtures import write_tum
 
 
 def quat_z(theta: float) -> tuple[float, float, float, float]:

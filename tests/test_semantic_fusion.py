@@ -5,7 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from frontend_eval.frontend.semantic_fusion import fuse_class_probs, propagate_class_probs
+from frontend_eval.frontend.semantic_fusion import (
+    fuse_class_probs,
+    propagate_class_probs,
+)
 
 
 def _noisy_prediction(labels, C, noise, gen):
@@ -22,7 +25,7 @@ def test_fusion_of_two_independent_predictions_beats_either():
     p1 = _noisy_prediction(labels, C, 1.0, gen)
     p2 = _noisy_prediction(labels, C, 1.0, gen)
     fused = fuse_class_probs(p1, p2)
-    acc = lambda p: (p.argmax(1) == labels).float().mean().item()  # noqa: E731
+    acc = lambda p: (p.argmax(1) == labels).float().mean().item()
     a1, a2, af = acc(p1), acc(p2), acc(fused)
     assert af > max(a1, a2) + 0.08, (a1, a2, af)
     torch.testing.assert_close(fused.sum(1), torch.ones(B, H, W))

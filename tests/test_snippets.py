@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from frontend_eval.datasets.base import Sequence
-from frontend_eval.evaluation.snippets import Snippet, default_stride, make_snippets, snippet_windows
+from frontend_eval.evaluation.snippets import (
+    Snippet,
+    default_stride,
+    make_snippets,
+    snippet_windows,
+)
 
 
 class _FakeSequence(Sequence):

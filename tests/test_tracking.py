@@ -15,7 +15,12 @@ import pytest
 import torch
 
 from frontend_eval import geometry as G
-from frontend_eval.frontend.tracking import TrackingParams, constant_motion_guess, photometric_cost, track
+from frontend_eval.frontend.tracking import (
+    TrackingParams,
+    constant_motion_guess,
+    photometric_cost,
+    track,
+)
 
 H, W = 128, 416
 K_KITTI = torch.tensor([[241.0, 0.0, 203.6], [0.0, 244.7, 63.1], [0.0, 0.0, 1.0]], dtype=torch.float64)

@@ -95,7 +95,7 @@ class Sequence(abc.ABC):
     class_names: list[str] | None = None
 
     def __len__(self) -> int:
-        return int(len(self.timestamps))
+        return len(self.timestamps)
 
     def __getitem__(self, i: int) -> Frame:
         n = len(self)

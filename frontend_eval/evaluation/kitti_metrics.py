@@ -159,4 +159,4 @@ def kitti_t_rel_r_rel(gt: np.ndarray, est: np.ndarray, lengths=KITTI_LENGTHS, st
     else:
         t_mean = float(np.mean(errs["t_err"].to_numpy()))
         r_mean = float(np.mean(errs["r_err"].to_numpy()))
-    return KittiRelResult(t_rel=100.0 * t_mean, r_rel=100.0 * r_mean * 180.0 / math.pi, n_segments=int(len(errs)))
+    return KittiRelResult(t_rel=100.0 * t_mean, r_rel=100.0 * r_mean * 180.0 / math.pi, n_segments=len(errs))

@@ -32,7 +32,7 @@ class ConfusionMatrix:
     def reset(self) -> None:
         self._counts[:] = 0
 
-    def update(self, gt: np.ndarray, pred: np.ndarray) -> "ConfusionMatrix":
+    def update(self, gt: np.ndarray, pred: np.ndarray) -> ConfusionMatrix:
         """Add one label map pair (any equal shapes; integer labels). Returns self."""
         g = np.asarray(gt)
         p = np.asarray(pred)

@@ -24,7 +24,7 @@ class Snippet:
     T_w_c: np.ndarray | None = None
 
     def __len__(self) -> int:
-        return int(len(self.indices))
+        return len(self.indices)
 
     @property
     def name(self) -> str:

@@ -29,7 +29,7 @@ from torch import Tensor
 from frontend_eval import geometry
 from frontend_eval.frontend.keyframe_prior import DepthState
 
-__all__ = ["vogiatzis_update", "update_posterior", "search_range", "tau2_one_pixel"]
+__all__ = ["search_range", "tau2_one_pixel", "update_posterior", "vogiatzis_update"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 

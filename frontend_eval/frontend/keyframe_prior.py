@@ -44,7 +44,7 @@ class DepthState:
         """Beta mean E[ρ] = α / (α + β), (B, H, W) — the weight W(p) of the photometric loss in tracking."""
         return self.alpha / (self.alpha + self.beta)
 
-    def masked_update(self, new: "DepthState", mask: Tensor) -> "DepthState":
+    def masked_update(self, new: DepthState, mask: Tensor) -> DepthState:
         """Take ``new`` where ``mask`` (B, H, W) bool is true, keep ``self`` elsewhere."""
         return DepthState(
             mu=torch.where(mask, new.mu, self.mu),

@@ -29,13 +29,12 @@ from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import numpy as np
-
 import torch
 from torch import Tensor
 
 from frontend_eval import geometry as G
 
-__all__ = ["TrackingParams", "TrackingResult", "track", "constant_motion_guess", "photometric_cost"]
+__all__ = ["TrackingParams", "TrackingResult", "constant_motion_guess", "photometric_cost", "track"]
 
 
 @dataclass(frozen=True)
@@ -164,14 +163,19 @@ class _Level:
     def shape(self):
         return self.I_kf.shape
 
-    def narrow(self, start: int, length: int) -> "_Level":
+    def narrow(self, start: int, length: int) -> _Level:
         """Batch elements start .. start + length − 1 (views)."""
         return _Level(*(None if getattr(self, f.name) is None else getattr(self, f.name)[start : start + length]
                         for f in fields(self)))
 
-    def repeat(self, C: int) -> "_Level":
+    def take(self, idx: Tensor) -> _Level:
+        """Batch elements idx (copies)."""
+        return _Level(*(None if getattr(self, f.name) is None else getattr(self, f.name).index_select(0, idx)
+                        for f in fields(self)))
+
+    def repeat(self, C: int) -> _Level:
         """The level with every batch element repeated C times (block-wise: element c·B + i is i)."""
-        rep = lambda x: None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))  # noqa: E731
+        rep = lambda x: None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))
         return _Level(*(rep(getattr(self, f.name)) for f in fields(self)))
 
 
@@ -455,6 +459,8 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         return T, ab, cost
     H, g = _normal_equations(lv, w, sums[:, 0], ab, params)
     eye = np.eye(4)
+    out_T, out_ab, out_cost = T.copy(), ab.copy(), cost.copy()
+    idx = np.arange(B)  # positions of the elements still iterated (the batch shrinks as they converge)
     for _ in range(n_iter):
         dT, delta = _increment(H, g, lam)
         dT[~running] = eye
@@ -467,7 +473,7 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         with np.errstate(invalid="ignore"):
             accept = running & (cost_n <= cost) & (sums_n[:, 0] > 0) & np.isfinite(cost_n)
             rel_dec = (cost - cost_n) / np.maximum(cost, 1e-30)
-        iters_used += running
+        iters_used[idx] += running
         step_small = np.linalg.norm(delta, axis=-1) < params.step_tol
         T, ab, cost = _select(accept, T_new, T), _select(accept, ab_new, ab), _select(accept, cost_n, cost)
         w, sums = _select(accept, w_n, w), _select(accept, sums_n, sums)
@@ -483,7 +489,16 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         if accept.any():
             H_n, g_n = _normal_equations(lv, w, sums[:, 0], ab, params)
             H, g = _select(accept, H_n, H), _select(accept, g_n, g)
-    return T, ab, cost
+        if 2 * int(running.sum()) <= len(running):  # drop the converged elements from the pixel work
+            out_T[idx], out_ab[idx], out_cost[idx] = T, ab, cost
+            keep = np.flatnonzero(running)
+            keep_t = torch.from_numpy(keep).to(dev)
+            lv = lv.take(keep_t)
+            w = _Warp(*(x.index_select(0, keep_t) for x in w))
+            idx, T, ab, cost, sums = idx[keep], T[keep], ab[keep], cost[keep], sums[keep]
+            H, g, lam, running = H[keep], g[keep], lam[keep], running[keep]
+    out_T[idx], out_ab[idx], out_cost[idx] = T, ab, cost
+    return out_T, out_ab, out_cost
 
 
 def chunk_size(batch: int, pixels: int, device: torch.device, cap: int) -> int:

@@ -18,9 +18,20 @@ from .overrides import AllOnesMask
 from .sensor import SensorPredictor, SensorPredictorParams
 from .simulated import SimulatedPredictor, SimulatedPredictorParams
 
-__all__ = ["AllOnesMask", "FilesPredictor", "FramePrediction", "PREDICTOR_SPECS", "Prediction", "Predictor",
-           "SensorPredictor", "SensorPredictorParams", "SimulatedPredictor", "SimulatedPredictorParams",
-           "make_predictor", "stack_predictions"]
+__all__ = [
+    "PREDICTOR_SPECS",
+    "AllOnesMask",
+    "FilesPredictor",
+    "FramePrediction",
+    "Prediction",
+    "Predictor",
+    "SensorPredictor",
+    "SensorPredictorParams",
+    "SimulatedPredictor",
+    "SimulatedPredictorParams",
+    "make_predictor",
+    "stack_predictions",
+]
 
 PREDICTOR_SPECS = ("simulated", "files:DIR", "sensor", "network:CKPT")
 

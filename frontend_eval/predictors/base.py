@@ -56,7 +56,7 @@ class Prediction:
     def __len__(self) -> int:
         return int(self.inv_depth.shape[0])
 
-    def with_inlier_prob(self, inlier_prob: Tensor) -> "Prediction":
+    def with_inlier_prob(self, inlier_prob: Tensor) -> Prediction:
         """The same prediction with another outlier mask (B, H, W)."""
         return Prediction(self.inv_depth, inlier_prob, self.class_probs)
 

@@ -29,8 +29,17 @@ from ..errors import ConfigError, DataError
 from .base import FramePrediction, Predictor, softmax
 from .maps import depth_discontinuities, dilate, smooth_noise, upsampled_noise
 
-__all__ = ["CONFUSABLE", "SimulatedPredictor", "SimulatedPredictorParams", "confusion_matrix", "drawn_scale",
-           "frame_rng", "simulate_inlier_prob", "simulate_inv_depth", "simulate_class_probs"]
+__all__ = [
+    "CONFUSABLE",
+    "SimulatedPredictor",
+    "SimulatedPredictorParams",
+    "confusion_matrix",
+    "drawn_scale",
+    "frame_rng",
+    "simulate_class_probs",
+    "simulate_inlier_prob",
+    "simulate_inv_depth",
+]
 
 # Plausible confusions of a segmentation CNN, by class name (Cityscapes-19 and ScanNet-20); symmetric.
 CONFUSABLE = (
@@ -85,7 +94,7 @@ class SimulatedPredictorParams:
     semantic_blur_px: float = 1.0         # blur of the one-hot labels (soft class boundaries), px
 
     @classmethod
-    def from_dict(cls, d: dict | None) -> "SimulatedPredictorParams":
+    def from_dict(cls, d: dict | None) -> SimulatedPredictorParams:
         """Parameters from a mapping; unknown keys raise ConfigError naming them."""
         d = dict(d or {})
         known = {f.name for f in fields(cls)}

@@ -8,8 +8,8 @@ axes (ea, eb), from which materials compute colour and the renderer the pixel fo
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

@@ -7,8 +7,8 @@ of a surface point depends only on the point (and the pixel footprint, as with a
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
