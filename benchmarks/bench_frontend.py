@@ -27,6 +27,7 @@ from frontend_eval.frontend.pipeline import run_snippets
 from frontend_eval.frontend.settings import get_setting
 from frontend_eval.predictors import make_predictor
 from frontend_eval.predictors.base import Predictor
+from frontend_eval.runtime import keep_freed_memory_for_reuse
 
 
 class CachedPredictor(Predictor):
@@ -40,15 +41,20 @@ class CachedPredictor(Predictor):
         return self.cache[int(index)]
 
 
-def timed(seq, windows, predictor, setting, device) -> float:
-    """Wall time of one batched run_snippets call (CUDA synchronised)."""
+def timed(seq, windows, predictor, setting, device) -> tuple[float, dict]:
+    """Wall time of one batched run_snippets call (CUDA synchronised) and its per-stage host times (whole batch)."""
     if device.startswith("cuda"):
         torch.cuda.synchronize()
     t0 = time.perf_counter()
-    run_snippets(seq, windows, predictor, setting, device=device)
+    res = run_snippets(seq, windows, predictor, setting, device=device)
     if device.startswith("cuda"):
         torch.cuda.synchronize()
-    return time.perf_counter() - t0
+    stages = {k: v * len(windows) for k, v in res[0].stage_seconds.items()}
+    return time.perf_counter() - t0, stages
+
+
+def _ms_per_frame(stages: dict, frames: int) -> dict:
+    return {k: round(1000.0 * v / frames, 2) for k, v in stages.items()}
 
 
 def main() -> None:
@@ -57,10 +63,13 @@ def main() -> None:
     ap.add_argument("--setting", default="full")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=2, help="single-stream snippets timed (the median is kept)")
+    ap.add_argument("--repeats", type=int, default=5, help="single-stream snippets timed (the median is kept)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--default-malloc", action="store_true",
+                    help="leave glibc's malloc as it is (the CLI tunes it: runtime.keep_freed_memory_for_reuse)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    malloc_tuned = False if args.default_malloc else keep_freed_memory_for_reuse()
     setting = get_setting(args.setting)
     with tempfile.TemporaryDirectory() as tmp:
         n = args.batch + 4
@@ -68,14 +77,19 @@ def main() -> None:
         seq = open_dataset(tmp).sequence("street_s11")
         predictor = CachedPredictor(make_predictor("simulated", seq), seq, range(n))
         timed(seq, [np.arange(0, 5)], predictor, setting, args.device)  # warm-up
-        single = sorted(timed(seq, [np.arange(s, s + 5)], predictor, setting, args.device) for s in range(args.repeats))
-        single_fps = 4 / single[len(single) // 2]
-        batched = timed(seq, [np.arange(s, s + 5) for s in range(args.batch)], predictor, setting, args.device)
-        batched_fps = 4 * args.batch / batched
+        single = sorted((timed(seq, [np.arange(s, s + 5)], predictor, setting, args.device)
+                         for s in range(args.repeats)), key=lambda x: x[0])
+        t_single, st_single = single[len(single) // 2]
+        single_fps = 4 / t_single
+        t_batch, st_batch = timed(seq, [np.arange(s, s + 5) for s in range(args.batch)], predictor, setting,
+                                  args.device)
+        batched_fps = 4 * args.batch / t_batch
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     out = {"single_stream_fps": single_fps, "batched_fps": batched_fps, "batch": args.batch, "device": args.device,
            "setting": setting.name, "threads": torch.get_num_threads(), "peak_rss_mb": peak_rss_mb,
-           "torch": torch.__version__}
+           "torch": torch.__version__, "malloc_tuned": malloc_tuned,
+           "single_stage_ms_per_frame": _ms_per_frame(st_single, 4),
+           "batched_stage_ms_per_frame": _ms_per_frame(st_batch, 4 * args.batch)}
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -84,6 +98,9 @@ def main() -> None:
     print(f"single stream   {single_fps:8.2f} frames/s")
     print(f"batched (B={args.batch:<3}) {batched_fps:8.2f} frames/s")
     print(f"peak RSS        {peak_rss_mb:8.0f} MiB")
+    for name in ("single", "batched"):
+        st = out[f"{name}_stage_ms_per_frame"]
+        print(f"{name:8s} ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in st.items()))
 
 
 if __name__ == "__main__":

@@ -37,11 +37,12 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
     from frontend_eval.datasets import open_dataset
     from frontend_eval.frontend.settings import get_setting
     from frontend_eval.predictors import make_predictor
-    from frontend_eval.runtime import resolve_device
+    from frontend_eval.runtime import keep_freed_memory_for_reuse, resolve_device
     from frontend_eval.track_sequence import track_sequence
 
     setting_obj = get_setting(setting)
     dev = resolve_device(device)
+    keep_freed_memory_for_reuse()
     cfg_probe = load_config(config_path) if config_path else None
     size = None
     if cfg_probe is not None and cfg_probe.dataset.height is not None:

@@ -71,6 +71,8 @@ class SnippetResult:
     reasons: list  # (L,) failure reason per frame, '' if none
     keyframes: list = field(default_factory=list)  # KeyframeMap, in order
     seconds: float = 0.0  # wall time of the batch this snippet ran in, divided by B
+    stage_seconds: dict = field(default_factory=dict)  # the batch's host wall time per stage (read, tracking,
+    #   depth_search, posterior_update, keyframes), divided by B; on CUDA these time kernel launches, not the kernels
     invalid_prediction_pixels: int = 0  # keyframe prediction pixels masked out (NaN/inf/<= 0), policy 'mask'
 
     @property
@@ -271,8 +273,12 @@ def run_snippets(
         keyframes[b].append(kfm)
 
     tp, ds, kp = params.tracking, params.depth_search, params.keyframe
+    stage = dict.fromkeys(("read", "tracking", "depth_search", "posterior_update", "keyframes"), 0.0)
     for i in range(1, L):
+        t0 = time.perf_counter()
         I_f = gray_at(i)
+        t1 = time.perf_counter()
+        stage["read"] += t1 - t0
         # initial guess: constant motion (world frame, so keyframe switches do not matter) or the last pose
         T_prev = T_w_c[:, i - 1]
         if params.constant_motion and i >= 2:
@@ -286,6 +292,8 @@ def run_snippets(
         res = track(I_f, I_kf, state.mu, K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=ab, params=tp,
                     extra_guesses=guesses)
         ok = ~res.failed.cpu()
+        t2 = time.perf_counter()
+        stage["tracking"] += t2 - t1
         okd = ok.to(device)
         T_f_kf = torch.where(okd[:, None, None], res.T_f_kf, T_f_kf_init)
         T_tracked = G.orthonormalize_pose(T_w_kf @ G.invert_pose(G.orthonormalize_pose(T_f_kf.double())))
@@ -306,17 +314,21 @@ def run_snippets(
                 min_patch_std=ds.min_patch_std, patch_depth=ds.patch_depth, tau_lambda_px=ds.tau_lambda_px,
                 n_sigma=ds.n_sigma, cpu_chunk_pixels=ds.cpu_chunk_pixels,
             )
+            t3 = time.perf_counter()
+            stage["depth_search"] += t3 - t2
             has = search.has_measurement & okd[:, None, None]
             failed_match = search.failed_match & okd[:, None, None]
             state = update_posterior(state, search.measurement, search.tau2, has, params.posterior.inv_depth_range,
                                      failed_match=failed_match,
                                      svo_failed_match_penalty=params.posterior.failed_match_penalty,
                                      min_sigma2=params.posterior.min_sigma2)
+            stage["posterior_update"] += time.perf_counter() - t3
 
         since_kf += 1
         new_kf = (since_kf >= kp.max_frames) | (res.valid_ratio.cpu() < kp.min_valid_ratio) | ~ok
         if i == L - 1 or not bool(new_kf.any()):
             continue
+        t4 = time.perf_counter()
         sel = new_kf.to(device)
         sel_idx = [b for b in range(B) if bool(new_kf[b])]
         for b in sel_idx:
@@ -353,6 +365,7 @@ def run_snippets(
         is_kf[:, i] = new_kf
         for b in sel_idx:
             kf_frame[b] = i
+        stage["keyframes"] += time.perf_counter() - t4
 
     for b in range(B):
         close_keyframe(b)
@@ -375,6 +388,7 @@ def run_snippets(
             reasons=reasons[b],
             keyframes=keyframes[b],
             seconds=seconds,
+            stage_seconds={k: v / B for k, v in stage.items()},
             invalid_prediction_pixels=invalid_px[b],
         ))
     return out
