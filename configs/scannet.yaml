@@ -27,7 +27,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     max_rotation_jump_deg: 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
     accumulate_float64: false  # form J^T W J in float64 (else float32 row sums, added up in float64), -
-    multistart_levels: 2  # coarsest levels on which extra initial guesses are aligned before picking one, -
+    multistart_levels: 1  # coarsest levels on which extra initial guesses are aligned before picking one, -
     cpu_chunk_pixels: 65536  # on the CPU, align at most this many pixels (batch x level) at a time, so the working set stays in cache (0: the whole batch at once), pixels
     min_affine_gain: 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
     max_affine_gain: 4.0  # fail if the affine gain a ends above this, -

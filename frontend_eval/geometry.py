@@ -194,9 +194,28 @@ def pixel_grid(H: int, W: int, device=None, dtype=None) -> torch.Tensor:
     return torch.stack([u, v], dim=-1)
 
 
+_RAY_CACHE: dict = {}
+
+
 def pixel_rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:
-    """Rays K^-1 [u, v, 1]^T of every pixel, planar layout: K (B,3,3) -> (B,3,H,W) (third row 1)."""
+    """Rays K^-1 [u, v, 1]^T of every pixel, planar layout: K (B,3,3) -> (B,3,H,W) (third row 1).
+    When all B intrinsics are equal (one camera) the rays of the last few cameras are cached and returned as an
+    expanded view: the front-end asks for the same rays at every frame. Read-only."""
     _check_mat(K, 3, "pixel_rays")
+    B = K.shape[0]
+    if B == 0 or not torch.equal(K, K[:1].expand_as(K)):
+        return _pixel_rays(K, H, W)
+    key = (K[0].detach().cpu().numpy().tobytes(), H, W, K.dtype, str(K.device))
+    hit = _RAY_CACHE.get(key)
+    if hit is None:
+        hit = _pixel_rays(K[:1], H, W)
+        if len(_RAY_CACHE) >= 16:
+            _RAY_CACHE.pop(next(iter(_RAY_CACHE)))
+        _RAY_CACHE[key] = hit
+    return hit.expand(B, 3, H, W)
+
+
+def _pixel_rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:
     B = K.shape[0]
     v = torch.arange(H, device=K.device, dtype=K.dtype).view(1, H, 1)
     u = torch.arange(W, device=K.device, dtype=K.dtype).view(1, 1, W)

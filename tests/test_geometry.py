@@ -179,3 +179,19 @@ def test_float32_dtype_and_device_follow_inputs():
     assert G.se3_exp(xi).dtype == torch.float32
     X = G.backproject(torch.ones(1, 4, 5), _K(1, torch.float32))
     assert X.dtype == torch.float32
+
+
+def test_pixel_rays_against_inverse_intrinsics():
+    """K^-1 (u, v, 1) per pixel against numpy's inverse, for one shared camera (cached, expanded) and two cameras."""
+    K1 = torch.tensor([[241.0, 0.5, 203.6], [0.0, 244.7, 63.1], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    K2 = torch.tensor([[300.0, 0.0, 100.0], [0.0, 290.0, 50.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    H, W = 7, 9
+    v, u = np.mgrid[0:H, 0:W]
+    pix = np.stack([u, v, np.ones_like(u)], 0).reshape(3, -1).astype(np.float64)
+    for Ks in (torch.stack([K1, K1, K1]), torch.stack([K1, K2])):
+        for _ in range(2):  # the second call of the shared camera is served from the cache
+            rays = G.pixel_rays(Ks, H, W)
+            assert rays.shape == (len(Ks), 3, H, W)
+            for b in range(len(Ks)):
+                ref = (np.linalg.inv(Ks[b].numpy()) @ pix).reshape(3, H, W)
+                assert np.allclose(rays[b].numpy(), ref, atol=1e-12)
