@@ -64,6 +64,7 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5, help="single-stream snippets timed (the median is kept)")
+    ap.add_argument("--batch-repeats", type=int, default=3, help="batched runs timed (the median is kept)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--default-malloc", action="store_true",
                     help="leave glibc's malloc as it is (the CLI tunes it: runtime.keep_freed_memory_for_reuse)")
@@ -81,11 +82,13 @@ def main() -> None:
                          for s in range(args.repeats)), key=lambda x: x[0])
         t_single, st_single = single[len(single) // 2]
         single_fps = 4 / t_single
-        t_batch, st_batch = timed(seq, [np.arange(s, s + 5) for s in range(args.batch)], predictor, setting,
-                                  args.device)
+        batched = sorted((timed(seq, [np.arange(s, s + 5) for s in range(args.batch)], predictor, setting,
+                                args.device) for _ in range(args.batch_repeats)), key=lambda x: x[0])
+        t_batch, st_batch = batched[len(batched) // 2]
         batched_fps = 4 * args.batch / t_batch
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    out = {"single_stream_fps": single_fps, "batched_fps": batched_fps, "batch": args.batch, "device": args.device,
+    out = {"single_stream_fps": single_fps, "batched_fps": batched_fps,
+           "single_stream_fps_best": 4 / single[0][0], "batched_fps_best": 4 * args.batch / batched[0][0], "batch": args.batch, "device": args.device,
            "setting": setting.name, "threads": torch.get_num_threads(), "peak_rss_mb": peak_rss_mb,
            "torch": torch.__version__, "malloc_tuned": malloc_tuned,
            "single_stage_ms_per_frame": _ms_per_frame(st_single, 4),
@@ -95,8 +98,9 @@ def main() -> None:
         return
     print(f"front-end ({setting.name}), 5-frame snippets at 128x416, prediction excluded, device {args.device}, "
           f"{out['threads']} threads")
-    print(f"single stream   {single_fps:8.2f} frames/s")
-    print(f"batched (B={args.batch:<3}) {batched_fps:8.2f} frames/s")
+    print(f"single stream   {single_fps:8.2f} frames/s (median of {args.repeats}; best {out['single_stream_fps_best']:.2f})")
+    print(f"batched (B={args.batch:<3}) {batched_fps:8.2f} frames/s (median of {args.batch_repeats}; best "
+          f"{out['batched_fps_best']:.2f})")
     print(f"peak RSS        {peak_rss_mb:8.0f} MiB")
     for name in ("single", "batched"):
         st = out[f"{name}_stage_ms_per_frame"]
