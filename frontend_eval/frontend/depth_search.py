@@ -80,6 +80,28 @@ def _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean: bool, var_floor: float) -> Tenso
     return s_ab / torch.sqrt(s_aa * s_bb).clamp_min(torch.finfo(s_a.dtype).tiny)
 
 
+def _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth: str, n_samples: int):
+    """Validate the search inputs (ValueError) and bring them to μ's dtype: -> (I_kf, I_f, T, K, a·I_kf + b)."""
+    if I_kf.dim() != 3 or I_f.shape[0] != I_kf.shape[0] or I_f.dim() != 3:
+        raise ValueError(
+            f"discrete_depth_search: I_kf, I_f must be (B,H,W); got {tuple(I_kf.shape)}, {tuple(I_f.shape)}"
+        )
+    if mu.shape != I_kf.shape or sigma.shape != I_kf.shape:
+        raise ValueError(
+            f"discrete_depth_search: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)} "
+            f"must match I_kf {tuple(I_kf.shape)}"
+        )
+    if patch_depth not in ("per_pixel", "centre"):
+        raise ValueError(f"discrete_depth_search: patch_depth must be 'per_pixel' or 'centre', got {patch_depth!r}")
+    if n_samples < 2:
+        raise ValueError(f"discrete_depth_search: n_samples must be >= 2, got {n_samples}")
+    dtype, dev = mu.dtype, mu.device
+    I_kf = I_kf.to(dtype)
+    a_t = torch.as_tensor(a, dtype=dtype, device=dev).reshape(-1, 1, 1)
+    b_t = torch.as_tensor(b, dtype=dtype, device=dev).reshape(-1, 1, 1)
+    return I_kf, I_f.to(dtype), T_f_kf.to(dtype), K.to(dtype), a_t * I_kf + b_t
+
+
 def discrete_depth_search_reference(
     I_kf: Tensor,
     I_f: Tensor,
@@ -110,28 +132,9 @@ def discrete_depth_search_reference(
     require_full_range, where any candidate fails that); or the best NCC is below ncc_threshold.
     Cost: n_samples full-image warps (×9 for patch_depth="centre"); memory O(B·H·W), independent of n_samples.
     """
-    if I_kf.dim() != 3 or I_f.shape[0] != I_kf.shape[0] or I_f.dim() != 3:
-        raise ValueError(
-            f"discrete_depth_search: I_kf, I_f must be (B,H,W); got {tuple(I_kf.shape)}, {tuple(I_f.shape)}"
-        )
-    if mu.shape != I_kf.shape or sigma.shape != I_kf.shape:
-        raise ValueError(
-            f"discrete_depth_search: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)} "
-            f"must match I_kf {tuple(I_kf.shape)}"
-        )
-    if patch_depth not in ("per_pixel", "centre"):
-        raise ValueError(f"discrete_depth_search: patch_depth must be 'per_pixel' or 'centre', got {patch_depth!r}")
-    if n_samples < 2:
-        raise ValueError(f"discrete_depth_search: n_samples must be >= 2, got {n_samples}")
+    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth, n_samples)
     dtype, dev = mu.dtype, mu.device
     B, H, W = mu.shape
-    I_kf = I_kf.to(dtype)
-    I_f = I_f.to(dtype)
-    T = T_f_kf.to(dtype)
-    Km = K.to(dtype)
-    a_t = torch.as_tensor(a, dtype=dtype, device=dev).reshape(-1, 1, 1)
-    b_t = torch.as_tensor(b, dtype=dtype, device=dev).reshape(-1, 1, 1)
-    I_kf_aff = a_t * I_kf + b_t
 
     # keyframe patch sums (candidate independent) and texture test
     kf_patch = [_shift(I_kf_aff, dy, dx, 0.0) for dy, dx in _OFFSETS]
@@ -259,30 +262,11 @@ def discrete_depth_search(
         return discrete_depth_search_reference(
             I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean,
             patch_depth, require_full_range, tau_lambda_px, n_sigma)
-    if I_kf.dim() != 3 or I_f.shape[0] != I_kf.shape[0] or I_f.dim() != 3:
-        raise ValueError(
-            f"discrete_depth_search: I_kf, I_f must be (B,H,W); got {tuple(I_kf.shape)}, {tuple(I_f.shape)}"
-        )
-    if mu.shape != I_kf.shape or sigma.shape != I_kf.shape:
-        raise ValueError(
-            f"discrete_depth_search: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)} "
-            f"must match I_kf {tuple(I_kf.shape)}"
-        )
-    if patch_depth != "per_pixel":
-        raise ValueError(f"discrete_depth_search: patch_depth must be 'per_pixel' or 'centre', got {patch_depth!r}")
-    if n_samples < 2:
-        raise ValueError(f"discrete_depth_search: n_samples must be >= 2, got {n_samples}")
+    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth, n_samples)
     dtype, dev = mu.dtype, mu.device
     B, H, W = mu.shape
     if H < 3 or W < 3:
         raise ValueError(f"discrete_depth_search: images of {H}x{W} have no interior pixel")
-    I_kf = I_kf.to(dtype)
-    I_f = I_f.to(dtype)
-    T = T_f_kf.to(dtype)
-    Km = K.to(dtype)
-    a_t = torch.as_tensor(a, dtype=dtype, device=dev).reshape(-1, 1, 1)
-    b_t = torch.as_tensor(b, dtype=dtype, device=dev).reshape(-1, 1, 1)
-    I_kf_aff = a_t * I_kf + b_t
 
     # keyframe patch sums on the interior (candidate independent) and the texture test
     kf = _box3(torch.stack([I_kf_aff, I_kf_aff * I_kf_aff, I_kf, I_kf * I_kf], dim=1))
