@@ -26,7 +26,7 @@ import math
 import torch
 from torch import Tensor
 
-from frontend_eval import geometry
+from frontend_eval import geometry, native
 from frontend_eval.frontend.keyframe_prior import DepthState
 
 __all__ = ["search_range", "tau2_one_pixel", "update_posterior", "vogiatzis_update"]
@@ -152,6 +152,8 @@ def tau2_one_pixel(
     lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
     B, H, W = mu.shape
     P, kt = geometry.projected_rays(T_f_kf.to(mu.dtype), K.to(mu.dtype), H, W)  # pixel q(ρ) = P + ρ Kt
+    if native.usable(lo, hi, P, kt):  # the same arithmetic in one pass
+        return native.tau2(lo, hi, P, kt, tau_lambda_px, min_parallax_px, tau2_max)
     q_lo = torch.addcmul(P, kt, lo[:, None])
     q_hi = torch.addcmul(P, kt, hi[:, None])
     z_lo, z_hi = q_lo[:, 2], q_hi[:, 2]  # the sign of the depth q_z / ρ (ρ > 0)

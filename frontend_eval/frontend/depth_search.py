@@ -25,7 +25,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from frontend_eval import geometry
+from frontend_eval import geometry, native
 from frontend_eval.frontend.depth_filter import search_range, tau2_one_pixel
 from frontend_eval.frontend.tracking import chunk_size as _chunk
 
@@ -212,6 +212,45 @@ def _full(interior: Tensor, fill) -> Tensor:
     return out
 
 
+def _candidate_loop(I_kf_aff, inv_sd_a, s_a9, I_f, lo, span, P, kt, n_samples: int, var_floor: float,
+                    full_support: float, want_worst: bool):
+    """The candidates of the per-pixel search in torch (s_a9 None: NCC without mean subtraction): -> (best score,
+    its candidate index, lowest score or None), each (B,H−2,W−2). Candidates whose patch leaves I_f get −1e8 or
+    less, below any NCC: (s_1 − 9 + 1e-4)⁻ · 1e12."""
+    B, H, W = I_f.shape
+    dtype, dev = I_f.dtype, I_f.device
+    tiny = torch.finfo(dtype).tiny
+    src = torch.stack([I_f, torch.ones_like(I_f)], dim=1)  # (B,2,H,W): intensity and support indicator
+    chans = torch.empty(B, 4, H, W, dtype=dtype, device=dev)
+    grid = torch.empty(B, H, W, 2, dtype=dtype, device=dev)
+    ncc_all = torch.empty(n_samples, B, H - 2, W - 2, dtype=dtype, device=dev)
+    for k in range(n_samples):
+        rho_k = torch.addcmul(lo, span, torch.tensor(k / (n_samples - 1), dtype=dtype, device=dev))
+        q = torch.addcmul(P, kt, rho_k[:, None])  # (B,3,H,W)
+        iden = q[:, 2].clamp_min(tiny).reciprocal_()  # behind the camera (q_z <= 0): coordinates ~1e38, off-image
+        torch.mul(q[:, 0], iden, out=grid[..., 0])
+        torch.mul(q[:, 1], iden, out=grid[..., 1])
+        grid.clamp_(-2.0, 2.0)
+        sampled = torch.nn.functional.grid_sample(src, grid, mode="bilinear", padding_mode="zeros",
+                                                  align_corners=True)
+        chans[:, :2] = sampled
+        w = sampled[:, 0]
+        torch.mul(w, w, out=chans[:, 2])
+        torch.mul(w, I_kf_aff, out=chans[:, 3])
+        sums = _box3(chans)  # (B,4,H-2,W-2): Σw, Σ support, Σw², Σ a·I_kf·w
+        s_b, s_1, s_bb, s_ab = sums.unbind(1)
+        if s_a9 is not None:
+            cov = torch.addcmul(s_ab, s_a9, s_b, value=-1.0)
+            vb = torch.addcmul(s_bb, s_b, s_b, value=-1.0 / _N_PATCH).clamp_min_(var_floor)
+        else:
+            cov = s_ab
+            vb = s_bb.clamp_min(tiny)
+        ncc = cov.mul_(vb.rsqrt_()).mul_(inv_sd_a)
+        torch.add(ncc, (s_1 - full_support).clamp_max_(0.0), alpha=1e12, out=ncc_all[k])
+    best, idx = ncc_all.max(0)
+    return best, idx, (ncc_all.amin(0) if want_worst else None)
+
+
 def discrete_depth_search(
     I_kf: Tensor,
     I_f: Tensor,
@@ -249,7 +288,7 @@ def discrete_depth_search(
     """
     B, H, W = mu.shape
     c = _chunk(B, H * W, mu.device, cpu_chunk_pixels)
-    if c < B:  # cache-sized pieces of the batch on the CPU (the same numbers)
+    if c < B and not native.usable(mu):  # cache-sized pieces of the batch for the torch path (the same numbers)
         def part(x, s):
             return x[s : s + c] if torch.is_tensor(x) and x.dim() > 0 else x
 
@@ -289,40 +328,18 @@ def discrete_depth_search(
 
     lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
     span = hi - lo
-    src = torch.stack([I_f, torch.ones_like(I_f)], dim=1)  # (B,2,H,W): intensity and support indicator
-    chans = torch.empty(B, 4, H, W, dtype=dtype, device=dev)
-    grid = torch.empty(B, H, W, 2, dtype=dtype, device=dev)
-    ncc_all = torch.empty(n_samples, B, H - 2, W - 2, dtype=dtype, device=dev)
     full_support = _N_PATCH - 1e-4  # all nine samples with their whole 2x2 support inside I_f
-    for k in range(n_samples):
-        rho_k = torch.addcmul(lo, span, torch.tensor(k / (n_samples - 1), dtype=dtype, device=dev))
-        q = torch.addcmul(P, kt, rho_k[:, None])  # (B,3,H,W)
-        iden = q[:, 2].clamp_min(tiny).reciprocal_()  # behind the camera (q_z <= 0): coordinates ~1e38, off-image
-        torch.mul(q[:, 0], iden, out=grid[..., 0])
-        torch.mul(q[:, 1], iden, out=grid[..., 1])
-        grid.clamp_(-2.0, 2.0)
-        sampled = torch.nn.functional.grid_sample(src, grid, mode="bilinear", padding_mode="zeros",
-                                                  align_corners=True)
-        chans[:, :2] = sampled
-        w = sampled[:, 0]
-        torch.mul(w, w, out=chans[:, 2])
-        torch.mul(w, I_kf_aff, out=chans[:, 3])
-        sums = _box3(chans)  # (B,4,H-2,W-2): Σw, Σ support, Σw², Σ a·I_kf·w
-        s_b, s_1, s_bb, s_ab = sums.unbind(1)
-        if zero_mean:
-            cov = torch.addcmul(s_ab, s_a9, s_b, value=-1.0)
-            vb = torch.addcmul(s_bb, s_b, s_b, value=-1.0 / _N_PATCH).clamp_min_(var_floor)
-        else:
-            cov = s_ab
-            vb = s_bb.clamp_min(tiny)
-        ncc = cov.mul_(vb.rsqrt_()).mul_(inv_sd_a)
-        # candidates without full support get -1e8 or less (below any NCC): (s_1 − 9 + 1e-4)⁻ · 1e12
-        torch.add(ncc, (s_1 - full_support).clamp_max_(0.0), alpha=1e12, out=ncc_all[k])
-    best_int, idx = ncc_all.max(0)
+    if native.usable(I_kf_aff, I_f, lo, span, P):
+        s_a9_in = s_a9 if zero_mean else torch.zeros_like(inv_sd_a)
+        best_int, idx, worst = native.depth_search(I_kf_aff, s_a9_in, inv_sd_a, I_f, lo, span, P, kt, n_samples,
+                                                   zero_mean, var_floor, full_support)
+    else:
+        best_int, idx, worst = _candidate_loop(I_kf_aff, inv_sd_a, s_a9 if zero_mean else None, I_f, lo, span, P, kt,
+                                               n_samples, var_floor, full_support, require_full_range)
     any_valid_int = best_int > -1.0 - 1e-3
     all_valid = None
     if require_full_range:
-        all_valid = _full(ncc_all.amin(0) > -1.0 - 1e-3, False)
+        all_valid = _full(worst > -1.0 - 1e-3, False)
     frac = idx.to(dtype) / (n_samples - 1)
     best_rho = _interior(lo) + frac * _interior(span)
 

@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from frontend_eval import geometry as G
+from frontend_eval import native
 
 __all__ = ["TrackingParams", "TrackingResult", "constant_motion_guess", "photometric_cost", "track"]
 
@@ -153,11 +154,13 @@ class _Level:
     depth_ok: Tensor  # (B,H,W) bool, μ valid
     K: Tensor  # (B,3,3) intrinsics at this level
     I_f_stack: Tensor  # (B,3,H,W) current frame [I, fx·∂I/∂u, fy·∂I/∂v]
-    J: Tensor  # (B,H,9,W) Jacobian buffer; rows 6 (−I_kf) and 7 (−1) are constant
+    J: Tensor | None  # (B,H,9,W) Jacobian buffer of the torch path (made on first use); rows 6, 7 constant
     skew_ratio: Tensor  # (B,1,1) s / fx
     grid_scale: Tensor  # (B,1,1,2) (x/z, y/z) -> grid_sample coordinates (align_corners=True): scale ...
     grid_offset: Tensor  # (B,1,1,2) ... and offset
     grid_skew: Tensor | None  # (B,1,1) skew term of the grid x coordinate (None when every skew is 0)
+    ok_f: Tensor  # (B,H,W) float32 1.0 where μ is valid (for the native kernel)
+    cam: Tensor  # (B,5) float64 (fx, s, cx, fy, cy) at this level (for the native kernel)
 
     @property
     def shape(self):
@@ -170,7 +173,8 @@ class _Level:
 
     def take(self, idx: Tensor) -> _Level:
         """Batch elements idx (copies)."""
-        return _Level(*(None if getattr(self, f.name) is None else getattr(self, f.name).index_select(0, idx)
+        return _Level(*(None if getattr(self, f.name) is None
+                        else getattr(self, f.name).index_select(0, idx.to(getattr(self, f.name).device))
                         for f in fields(self)))
 
     def repeat(self, C: int) -> _Level:
@@ -188,32 +192,43 @@ def _new_jacobian_buffer(I_kf: Tensor) -> Tensor:
     return J
 
 
-def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l) -> _Level:
-    """One _Level from the images, μ, its validity and W at that level."""
+def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l, prepared=None) -> _Level:
+    """One _Level from the images, μ, its validity and W at that level (prepared: (X, I_stack, W·ok, ok 0/1) from
+    the native kernel, else computed here)."""
     B, H, W = I_kf_l.shape
-    X = G.backproject_planar(torch.where(ok_l, mu_l, torch.ones_like(mu_l)), K_l)
-    ok_l = ok_l & torch.isfinite(X).all(1)  # μ so small that 1/μ overflows
-    X = torch.where(ok_l[:, None], X, torch.zeros_like(X))
-    gx, gy = G.image_gradients(I_f_l)
     sx, sy = 2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)
     fx, s, cx, fy, cy = K_l[:, 0, 0], K_l[:, 0, 1], K_l[:, 0, 2], K_l[:, 1, 1], K_l[:, 1, 2]
+    if prepared is None:
+        X = G.backproject_planar(torch.where(ok_l, mu_l, torch.ones_like(mu_l)), K_l)
+        ok_l = ok_l & torch.isfinite(X).all(1)  # μ so small that 1/μ overflows
+        X = torch.where(ok_l[:, None], X, torch.zeros_like(X)).reshape(B, 3, -1)
+        gx, gy = G.image_gradients(I_f_l)
+        stack = torch.stack([I_f_l, gx * fx.view(B, 1, 1), gy * fy.view(B, 1, 1)], dim=1)
+        W_ok, ok_f = torch.where(ok_l, W_l, torch.zeros_like(W_l)).contiguous(), ok_l.to(I_kf_l.dtype)
+    else:
+        X, stack, W_ok, ok_f = prepared
+        ok_l = ok_f > 0
     return _Level(
-        X=X.reshape(B, 3, -1),
+        X=X,
         I_kf=I_kf_l.contiguous(),
-        W=torch.where(ok_l, W_l, torch.zeros_like(W_l)).contiguous(),
+        W=W_ok,
         depth_ok=ok_l,
         K=K_l,
-        I_f_stack=torch.stack([I_f_l, gx * fx.view(B, 1, 1), gy * fy.view(B, 1, 1)], dim=1),
-        J=_new_jacobian_buffer(I_kf_l),
+        I_f_stack=stack,
+        J=None,
         skew_ratio=(s / fx).view(B, 1, 1),
         grid_scale=torch.stack([fx * sx, fy * sy], 1).view(B, 1, 1, 2),
         grid_offset=torch.stack([cx * sx - 1.0, cy * sy - 1.0], 1).view(B, 1, 1, 2),
         grid_skew=(s * sx).view(B, 1, 1) if bool((s != 0).any()) else None,
+        ok_f=ok_f,
+        cam=torch.stack([fx, s, cx, fy, cy], 1).double().cpu(),
     )
 
 
 def _build_levels(I_f, I_kf, inv_depth, K, weights, levels):
     """Pyramids of the current frame (+ gradients) and keyframe (intensity, μ, W, validity), one _Level each."""
+    if native.usable(I_f, I_kf, inv_depth, weights):
+        return _build_levels_native(I_f, I_kf, inv_depth, K, weights, levels)
     out = []
     I_f_l, I_kf_l, mu_l, W_l = I_f, I_kf, inv_depth, weights
     ok_l = valid_inverse_depth(inv_depth)
@@ -224,6 +239,23 @@ def _build_levels(I_f, I_kf, inv_depth, K, weights, levels):
             W_l, _ = masked_downsample(W_l, ok_l)
             mu_l, ok_l = masked_downsample(mu_l, ok_l)
         out.append(_make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, G.pyramid_intrinsics(K, lvl)))
+    return out
+
+
+def _build_levels_native(I_f, I_kf, inv_depth, K, weights, levels):
+    """_build_levels with the pixel work in the native kernels (level_down, level_data): the same levels."""
+    out = []
+    I_f_l, I_kf_l, W_l = I_f.contiguous(), I_kf.contiguous(), weights.contiguous()
+    ok_b = valid_inverse_depth(inv_depth)
+    mu_l = torch.where(ok_b, inv_depth, torch.zeros_like(inv_depth))
+    ok_l = ok_b.to(I_f.dtype)
+    for lvl in range(levels):
+        if lvl > 0:
+            I_f_l, I_kf_l, mu_l, W_l, ok_l = native.level_down(I_f_l, I_kf_l, mu_l, W_l, ok_l)
+        K_l = G.pyramid_intrinsics(K, lvl)
+        cam = torch.stack([K_l[:, 0, 0], K_l[:, 0, 1], K_l[:, 0, 2], K_l[:, 1, 1], K_l[:, 1, 2]], 1)
+        prepared = native.level_data(I_f_l, mu_l, ok_l, W_l, cam.double().numpy())
+        out.append(_make_level(I_f_l, I_kf_l, None, None, None, K_l, prepared))
     return out
 
 
@@ -272,6 +304,8 @@ def _jacobian(lv: _Level, w: _Warp) -> Tensor:
     x, y, z = w.Y.unbind(1)
     xn, yn = w.xy.unbind(1)
     gx, gy = w.grad.unbind(1)  # fx ∂I/∂u, fy ∂I/∂v
+    if lv.J is None:
+        lv.J = _new_jacobian_buffer(lv.I_kf)
     J = lv.J
     J0, J1, J2, J3, J4, J5 = (J[:, :, k] for k in range(6))
     # ∂Π/∂Y rows: du = [fx, s, −(fx x + s y)/z] / z, dv = [0, fy, −fy y/z] / z, contracted with ∇I
@@ -312,6 +346,24 @@ def _objective(w: _Warp, W: Tensor, ab: Tensor, params: TrackingParams):
             torch.from_numpy(np.rint(sums[:, 0]).astype(np.int64)).to(W.device))
 
 
+def _level_objective(lv: _Level, T: Tensor, ab: Tensor, params: TrackingParams):
+    """Eq. (5), |V| and Σ_V W|r| / |V| at one level for T (B,4,4), ab (B,2): -> (cost, |V| int64, error), (B,) each
+    (the native pass where it applies)."""
+    if _evaluator(lv, params) is _NativeEval:
+        ab_np = ab.detach().cpu().double().numpy()
+        out = native.track_level(lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(),
+                                 T.detach().cpu().double().numpy(), ab_np, params.min_z, params.huber_delta,
+                                 want_normal=False)
+        cost = _cost_np(out[:, 45:47], ab_np, params)
+        err = out[:, 47] / np.maximum(out[:, 45], 1.0)
+        dev, dt = lv.I_kf.device, lv.I_kf.dtype
+        return (torch.from_numpy(cost).to(dev, dt), torch.from_numpy(np.rint(out[:, 45]).astype(np.int64)).to(dev),
+                torch.from_numpy(err).to(dev, dt))
+    w = _residuals(lv, T, ab, params.min_z)
+    cost, n = _objective(w, lv.W, ab, params)
+    return cost, n, _abs_error(w, lv.W)
+
+
 def _abs_error(w: _Warp, W: Tensor):
     """Mean weighted absolute residual Σ_V W |r| / |V|: -> (B,)."""
     B = W.shape[0]
@@ -331,13 +383,74 @@ def _normal_equations(lv: _Level, w: _Warp, n_valid: np.ndarray, ab: np.ndarray,
     A = torch.bmm(Jw.view(B * H_, 9, W_), J.view(B * H_, 9, W_).transpose(1, 2))  # rows of [[H, g], [gᵀ, rᵀΩr]]
     A = A.view(B, H_, 9, 9).sum(1, dtype=torch.float64).cpu().numpy()
     A *= (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]
-    Hm, g = A[:, :8, :8].copy(), A[:, :8, 8].copy()
+    return _add_affine_prior(A[:, :8, :8].copy(), A[:, :8, 8].copy(), ab, params)
+
+
+def _add_affine_prior(Hm: np.ndarray, g: np.ndarray, ab: np.ndarray, params: TrackingParams):
+    """The regulariser w[(a−1)² + b²] of eq. (5) in H (B,8,8) and g (B,8), in place: -> (H, g)."""
     w2 = 2.0 * params.w_affine
     Hm[:, 6, 6] += w2
     Hm[:, 7, 7] += w2
     g[:, 6] += w2 * (ab[:, 0] - 1.0)
     g[:, 7] += w2 * ab[:, 1]
     return Hm, g
+
+
+class _TorchEval:
+    """Linearisation by eager torch ops (any device): the state is the _Warp; H, g are formed on demand."""
+
+    compacts = True  # converged elements are dropped from the batch (else they would still be computed)
+
+    @staticmethod
+    def residuals(lv: _Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams, active=None) -> _Warp:
+        dt, dev = lv.I_kf.dtype, lv.I_kf.device
+        return _residuals(lv, torch.from_numpy(T).to(dev, dt), torch.from_numpy(ab).to(dev, dt), params.min_z)
+
+    @staticmethod
+    def sums(lv: _Level, w: _Warp, params: TrackingParams) -> np.ndarray:
+        return _sums(w, lv.W, params)
+
+    @staticmethod
+    def normal(lv: _Level, w: _Warp, n_valid: np.ndarray, ab: np.ndarray, params: TrackingParams):
+        return _normal_equations(lv, w, n_valid, ab, params)
+
+    @staticmethod
+    def take(w: _Warp, keep_t: Tensor) -> _Warp:
+        return _Warp(*(x.index_select(0, keep_t) for x in w))
+
+
+class _NativeState(NamedTuple):
+    """What one fused pass gives per element: (B,48) = 45 entries of Σ_V W/max(|r|,δ) j jᵀ, |V|, Σ W huber, Σ W|r|."""
+
+    out: np.ndarray
+
+
+class _NativeEval:
+    """The same linearisation by one fused C pass per evaluation (frontend_eval.native; float32 CPU levels)."""
+
+    compacts = False  # elements that are not active cost nothing
+
+    @staticmethod
+    def residuals(lv: _Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams, active=None) -> _NativeState:
+        return _NativeState(native.track_level(lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(), T, ab,
+                                               params.min_z, params.huber_delta, want_normal=True, active=active))
+
+    @staticmethod
+    def sums(lv: _Level, st: _NativeState, params: TrackingParams) -> np.ndarray:
+        return st.out[:, 45:47].copy()
+
+    @staticmethod
+    def normal(lv: _Level, st: _NativeState, n_valid: np.ndarray, ab: np.ndarray, params: TrackingParams):
+        A = native.symmetric_9x9(st.out[:, :45])
+        A *= (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]
+        return _add_affine_prior(A[:, :8, :8].copy(), A[:, :8, 8].copy(), ab, params)
+
+
+def _evaluator(lv: _Level, params: TrackingParams):
+    """The native evaluator where it applies (float32 CPU levels, kernels built), else the torch one."""
+    if not params.accumulate_float64 and native.usable(lv.I_kf):
+        return _NativeEval
+    return _TorchEval
 
 
 def _select(mask: np.ndarray, new, old):
@@ -411,9 +524,7 @@ def photometric_cost(I_f, I_kf, inv_depth, K, T_f_kf, ab=None, weights=None, par
     if weights is None:
         weights = torch.ones_like(I_kf)
     lv = _build_levels(I_f, I_kf, inv_depth, K.to(dt), weights, 1)[0]
-    w = _residuals(lv, T_f_kf.to(dt), ab.to(dt), params.min_z)
-    cost, n = _objective(w, lv.W, ab.to(dt), params)
-    return cost, n, _abs_error(w, lv.W)
+    return _level_objective(lv, T_f_kf.to(dt), ab.to(dt), params)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -441,23 +552,21 @@ def _check_inputs(I_f, I_kf, inv_depth, K, weights, T_init, ab_init, guesses):
 def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, n_iter: int, params: TrackingParams,
                  iters_used: np.ndarray):
     """Inner loop at one level: IRLS GN/LM with per-element convergence. The controller state lives on the host
-    in float64 numpy (T (B,4,4), ab (B,2), active (B,) bool); the pixel work runs in torch on the level's device.
+    in float64 numpy (T (B,4,4), ab (B,2), active (B,) bool); the pixel work runs in torch on the level's device,
+    or in one fused native pass per evaluation on the CPU (see _evaluator).
     -> (T, ab, cost (B,)); adds the iterations used to iters_used (B,) int64 in place."""
     lm = params.solver == "lm"
     B = T.shape[0]
-    dt, dev = lv.I_kf.dtype, lv.I_kf.device
-
-    def to_t(x):
-        return torch.from_numpy(x).to(dev, dt)
-
+    dev = lv.I_kf.device
+    ev = _evaluator(lv, params)
     lam = np.full(B, params.lm_lambda0 if lm else 0.0)
-    w = _residuals(lv, to_t(T), to_t(ab), params.min_z)
-    sums = _sums(w, lv.W, params)
+    w = ev.residuals(lv, T, ab, params)
+    sums = ev.sums(lv, w, params)
     cost = _cost_np(sums, ab, params)
     running = active & (sums[:, 0] > 0)
     if not running.any() or n_iter == 0:
         return T, ab, cost
-    H, g = _normal_equations(lv, w, sums[:, 0], ab, params)
+    H, g = ev.normal(lv, w, sums[:, 0], ab, params)
     eye = np.eye(4)
     out_T, out_ab, out_cost = T.copy(), ab.copy(), cost.copy()
     idx = np.arange(B)  # positions of the elements still iterated (the batch shrinks as they converge)
@@ -467,8 +576,8 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         delta[~running] = 0.0
         T_new = dT @ T
         ab_new = ab + delta[:, 6:]
-        w_n = _residuals(lv, to_t(T_new), to_t(ab_new), params.min_z)
-        sums_n = _sums(w_n, lv.W, params)
+        w_n = ev.residuals(lv, T_new, ab_new, params, running)
+        sums_n = ev.sums(lv, w_n, params)
         cost_n = _cost_np(sums_n, ab_new, params)
         with np.errstate(invalid="ignore"):
             accept = running & (cost_n <= cost) & (sums_n[:, 0] > 0) & np.isfinite(cost_n)
@@ -487,14 +596,14 @@ def _align_level(lv: _Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, 
         if not running.any():
             break
         if accept.any():
-            H_n, g_n = _normal_equations(lv, w, sums[:, 0], ab, params)
+            H_n, g_n = ev.normal(lv, w, sums[:, 0], ab, params)
             H, g = _select(accept, H_n, H), _select(accept, g_n, g)
-        if 2 * int(running.sum()) <= len(running):  # drop the converged elements from the pixel work
+        if ev.compacts and 2 * int(running.sum()) <= len(running):  # drop the converged elements
             out_T[idx], out_ab[idx], out_cost[idx] = T, ab, cost
             keep = np.flatnonzero(running)
             keep_t = torch.from_numpy(keep).to(dev)
             lv = lv.take(keep_t)
-            w = _Warp(*(x.index_select(0, keep_t) for x in w))
+            w = ev.take(w, keep_t)
             idx, T, ab, cost, sums = idx[keep], T[keep], ab[keep], cost[keep], sums[keep]
             H, g, lam, running = H[keep], g[keep], lam[keep], running[keep]
     out_T[idx], out_ab[idx], out_cost[idx] = T, ab, cost
@@ -514,7 +623,7 @@ def _align_chunked(lv: _Level, T, ab, active, n_iter, params: TrackingParams, it
     """_align_level over cache-sized chunks of the batch (see chunk_size); the same numbers as one call."""
     B, H, W = lv.shape
     c = chunk_size(B, H * W, lv.I_kf.device, params.cpu_chunk_pixels)
-    if c >= B:
+    if c >= B or _evaluator(lv, params) is _NativeEval:  # the fused pass streams row by row: no chunks needed
         return _align_level(lv, T, ab, active, n_iter, params, iters_used)
     parts = [_align_level(lv.narrow(s, min(c, B - s)), T[s : s + c], ab[s : s + c], active[s : s + c], n_iter, params,
                           iters_used[s : s + c]) for s in range(0, B, c)]
@@ -589,11 +698,8 @@ def track(
     iters = torch.from_numpy(iters).to(dev)
 
     T0s = torch.where(init_finite[:, None, None], T0, eye)
-    w0 = _residuals(levels[0], T0s, torch.where(init_finite[:, None], ab0, ab_id), params.min_z)
-    cost_init, _ = _objective(w0, levels[0].W, ab0, params)
-    wf = _residuals(levels[0], T, ab, params.min_z)
-    cost, n_valid = _objective(wf, levels[0].W, ab, params)
-    abs_err = _abs_error(wf, levels[0].W)
+    cost_init, _, _ = _level_objective(levels[0], T0s, torch.where(init_finite[:, None], ab0, ab_id), params)
+    cost, n_valid, abs_err = _level_objective(levels[0], T, ab, params)
     valid_ratio = n_valid.to(dt) / n_depth.clamp_min(1).to(dt)
 
     median_depth = _median_depth(mu, depth_ok0)

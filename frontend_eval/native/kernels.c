@@ -1,0 +1,504 @@
+/* Fused CPU kernels of the front-end's two hot loops (compiled on first use by frontend_eval/native/__init__.py).
+
+   Each function is the single-pass equivalent of a chain of eager torch ops in frontend_eval/frontend/; the torch
+   code stays the reference (and the path on GPUs), and tests/test_native.py checks the two agree.
+
+   Threads: the rows of all B images are cut into nthreads fixed ranges; every row writes its own float64 partial
+   sums, and rows are added up afterwards in row order, so results do not depend on the thread count. */
+
+#include <math.h>
+#include <pthread.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define LANES 16
+/* max/min as select (vectorisable; fmaxf/fminf are libm calls without -ffast-math) */
+#define MAXF(a, b) ((a) > (b) ? (a) : (b))
+#define MINF(a, b) ((a) < (b) ? (a) : (b))
+
+/* ---------------------------------------------------------------------------------------------------------------
+   Direct image alignment at one pyramid level (tracking.py: _residuals, _sums, _normal_equations, _abs_error).
+
+   Per pixel p with valid depth: Y = R X + t, (x, y) = Y_xy / max(z, min_z), u = fx x + s y + cx, v = fy y + cy;
+   p is in V when z > min_z and 0 <= u <= W-1, 0 <= v <= H-1. I, fx dI/du, fy dI/dv of the current frame are
+   sampled bilinearly at (u, v) (pixel-centre convention, taps outside the image count as 0), r = I - (a I_kf + b).
+   Per element: |V|, sum_V W huber(r), sum_V W |r|, and with want_normal the upper triangle of
+   sum_V W/max(|r|, delta) j j^T, j = [dr/dv (3), dr/domega (3), -I_kf, -1, r] (the 9x9 [[H, g], [g^T, .]]). */
+
+typedef struct {
+    int B, H, W;
+    const float *X, *I_kf, *Wt, *depth_ok, *I_stack;
+    const double *cam, *T, *ab;
+    double min_z, delta;
+    int want_normal;
+    const unsigned char *active; /* (B,) 0: skip the element (its sums are 0); NULL: all */
+    double *rows; /* (B*H, 48): 45 upper-triangle entries, |V|, sum W huber, sum W |r| */
+} track_args;
+
+typedef struct {
+    const track_args *a;
+    int row0, row1;
+} track_job;
+
+/* Bilinear taps at precomputed corners: out_c[j] = Σ w S_c[p], c = 0..nc-1. Kept scalar: AVX gathers are slower
+   than plain loads on current Intel cores (microcode mitigations), and the rest of the row is vectorised. */
+__attribute__((noinline, optimize("no-tree-vectorize"))) static void bilinear_taps(
+    int n, int nc, size_t stride, const float *S, const int *p00, const int *su, const int *sv, const float *du,
+    const float *dv, float *out, size_t out_stride)
+{
+    for (int j = 0; j < n; ++j) {
+        const int a = p00[j], b = a + su[j], c = a + sv[j], d = c + su[j];
+        const float fu = du[j], fv = dv[j];
+        for (int k = 0; k < nc; ++k) {
+            const float *Sk = S + k * stride;
+            const float top = Sk[a] + fu * (Sk[b] - Sk[a]), bot = Sk[c] + fu * (Sk[d] - Sk[c]);
+            out[k * out_stride + j] = top + fv * (bot - top);
+        }
+    }
+}
+
+/* Per row: stage 1 (vectorised) projects the points, stage 2 (scalar) samples I, fx dI/du, fy dI/dv, stage 3
+   (vectorised) forms j (9 rows), the weight and the three sums' terms of every pixel in row buffers, and stage 4
+   adds them up in LANES independent float partial sums per entry, then in float64. */
+static void track_rows(const track_args *A, int row0, int row1)
+{
+    const int H = A->H, W = A->W, N = H * W;
+    const int Wp = (W + LANES - 1) / LANES * LANES;
+    float *buf = (float *)calloc((size_t)18 * Wp, sizeof(float));
+    int *ibuf = (int *)calloc((size_t)3 * Wp, sizeof(int));
+    if (!buf || !ibuf) {
+        free(buf);
+        free(ibuf);
+        return; /* the caller sees the rows it pre-filled with NaN */
+    }
+    float *J[9];
+    for (int k = 0; k < 9; ++k)
+        J[k] = buf + (size_t)k * Wp;
+    float *restrict J0 = J[0], *restrict J1 = J[1], *restrict J2 = J[2], *restrict J3 = J[3], *restrict J4 = J[4];
+    float *restrict J5 = J[5], *restrict J6 = J[6], *restrict J7 = J[7], *restrict J8 = J[8];
+    float *restrict om = buf + (size_t)9 * Wp, *restrict cnt = buf + (size_t)10 * Wp;
+    float *restrict los = buf + (size_t)11 * Wp, *restrict abr = buf + (size_t)12 * Wp;
+    float *restrict du = buf + (size_t)13 * Wp, *restrict dv = buf + (size_t)14 * Wp;
+    float *restrict smp = buf + (size_t)15 * Wp; /* 3 rows: I, gx, gy sampled */
+    int *restrict p00 = ibuf, *restrict su = ibuf + Wp, *restrict sv = ibuf + 2 * (size_t)Wp;
+    float acc[48][LANES];
+    const int normal = A->want_normal;
+    for (int row = row0; row < row1; ++row) {
+        const int b = row / H, i = row % H;
+        if (A->active && !A->active[b]) {
+            memset(A->rows + (size_t)48 * row, 0, 48 * sizeof(double));
+            continue;
+        }
+        const double *T = A->T + 12 * b, *cam = A->cam + 5 * b;
+        const float r00 = (float)T[0], r01 = (float)T[1], r02 = (float)T[2], t0 = (float)T[3];
+        const float r10 = (float)T[4], r11 = (float)T[5], r12 = (float)T[6], t1 = (float)T[7];
+        const float r20 = (float)T[8], r21 = (float)T[9], r22 = (float)T[10], t2 = (float)T[11];
+        const float fx = (float)cam[0], s = (float)cam[1], cx = (float)cam[2], fy = (float)cam[3], cy = (float)cam[4];
+        const float skew = s / fx;
+        const float ga = (float)A->ab[2 * b], gb = (float)A->ab[2 * b + 1];
+        const float min_z = (float)A->min_z, delta = (float)A->delta;
+        const float umax = (float)(W - 1), vmax = (float)(H - 1);
+        const float *restrict X0 = A->X + (size_t)3 * N * b + (size_t)i * W;
+        const float *restrict X1 = X0 + N, *restrict X2 = X1 + N;
+        const float *restrict Ikf = A->I_kf + (size_t)N * b + (size_t)i * W;
+        const float *restrict Wt = A->Wt + (size_t)N * b + (size_t)i * W;
+        const float *restrict ok = A->depth_ok + (size_t)N * b + (size_t)i * W;
+        const float *restrict S0 = A->I_stack + (size_t)3 * N * b;
+#pragma GCC ivdep
+        for (int j = 0; j < W; ++j) { /* stage 1 */
+            const float x = r00 * X0[j] + r01 * X1[j] + r02 * X2[j] + t0;
+            const float y = r10 * X0[j] + r11 * X1[j] + r12 * X2[j] + t1;
+            const float z = r20 * X0[j] + r21 * X1[j] + r22 * X2[j] + t2;
+            const float iz = 1.f / MAXF(z, min_z), xn = x * iz, yn = y * iz;
+            const float u = fx * xn + s * yn + cx, v = fy * yn + cy;
+            const float valid = (float)((ok[j] != 0.f) & (z > min_z) & (u >= 0.f) & (u <= umax) & (v >= 0.f) & (v <= vmax));
+            const float uc = MINF(u > 0.f ? u : 0.f, umax), vc = MINF(v > 0.f ? v : 0.f, vmax); /* NaN -> 0 */
+            const int u0 = (int)uc, v0 = (int)vc;
+            du[j] = uc - (float)u0;
+            dv[j] = vc - (float)v0;
+            p00[j] = v0 * W + u0;
+            su[j] = u0 + 1 < W; /* du = 0 (dv = 0) where the right (lower) tap is cut */
+            sv[j] = (v0 + 1 < H) * W;
+            cnt[j] = valid;
+        }
+        bilinear_taps(W, normal ? 3 : 1, (size_t)N, S0, p00, su, sv, du, dv, smp, (size_t)Wp); /* stage 2 */
+#pragma GCC ivdep
+        for (int j = 0; j < W; ++j) { /* stage 3: the sums' terms */
+            const float r = (smp[j] - (ga * Ikf[j] + gb)) * cnt[j];
+            const float ar = fabsf(r), m = MINF(ar, delta);
+            const float wv = Wt[j] * cnt[j];
+            los[j] = wv * m * (ar - 0.5f * m);
+            abr[j] = wv * ar;
+            J8[j] = r;
+            om[j] = wv / MAXF(ar, delta);
+        }
+        if (normal) {
+    #pragma GCC ivdep
+        for (int j = 0; j < W; ++j) { /* stage 3': the Jacobian */
+                const float x = r00 * X0[j] + r01 * X1[j] + r02 * X2[j] + t0;
+                const float y = r10 * X0[j] + r11 * X1[j] + r12 * X2[j] + t1;
+                const float z = r20 * X0[j] + r21 * X1[j] + r22 * X2[j] + t2;
+                const float iz = 1.f / MAXF(z, min_z), xn = x * iz, yn = y * iz;
+                const float gx = smp[Wp + j], gy = smp[2 * (size_t)Wp + j];
+                const float a0 = gx * iz, a1 = (gy + gx * skew) * iz;
+                const float a2 = -(a0 * xn + a1 * yn);
+                J0[j] = a0;
+                J1[j] = a1;
+                J2[j] = a2;
+                J3[j] = y * a2 - z * a1;
+                J4[j] = z * a0 - x * a2;
+                J5[j] = x * a1 - y * a0;
+                J6[j] = -Ikf[j];
+                J7[j] = -1.f;
+            }
+        }
+        memset(acc, 0, sizeof acc);
+        for (int j0 = 0; j0 < Wp; j0 += LANES) { /* stage 4; buffers past W stay 0 (calloc), so om = 0 there */
+            for (int l = 0; l < LANES; ++l) {
+                acc[45][l] += cnt[j0 + l];
+                acc[46][l] += los[j0 + l];
+                acc[47][l] += abr[j0 + l];
+            }
+            if (!normal)
+                continue;
+            int e = 0;
+            for (int p = 0; p < 9; ++p) {
+                float wj[LANES];
+                for (int l = 0; l < LANES; ++l)
+                    wj[l] = om[j0 + l] * J[p][j0 + l];
+                for (int q = p; q < 9; ++q, ++e)
+                    for (int l = 0; l < LANES; ++l)
+                        acc[e][l] += wj[l] * J[q][j0 + l];
+            }
+        }
+        double *out = A->rows + (size_t)48 * row;
+        for (int e = 0; e < 48; ++e) {
+            double sum = 0.0;
+            for (int l = 0; l < LANES; ++l)
+                sum += acc[e][l];
+            out[e] = sum;
+        }
+    }
+    free(buf);
+    free(ibuf);
+}
+
+static void *track_thread(void *p)
+{
+    const track_job *job = (const track_job *)p;
+    track_rows(job->a, job->row0, job->row1);
+    return NULL;
+}
+
+/* Run body(args, row0, row1) over rows [0, n_rows) on nthreads threads (the calling thread takes the first range). */
+static void parallel_rows(void *(*thread_fn)(void *), void *jobs, size_t job_size, int n_rows, int nthreads,
+                          void (*set_range)(void *job, int row0, int row1))
+{
+    if (nthreads < 1)
+        nthreads = 1;
+    if (nthreads > n_rows)
+        nthreads = n_rows > 0 ? n_rows : 1;
+    pthread_t tid[64];
+    if (nthreads > 64)
+        nthreads = 64;
+    int started[64] = {0};
+    for (int t = 0; t < nthreads; ++t)
+        set_range((char *)jobs + t * job_size, (int)((long)n_rows * t / nthreads),
+                  (int)((long)n_rows * (t + 1) / nthreads));
+    for (int t = 1; t < nthreads; ++t)
+        started[t] = pthread_create(&tid[t], NULL, thread_fn, (char *)jobs + t * job_size) == 0;
+    thread_fn(jobs);
+    for (int t = 1; t < nthreads; ++t) {
+        if (started[t])
+            pthread_join(tid[t], NULL);
+        else
+            thread_fn((char *)jobs + t * job_size); /* could not start a thread: do its rows here */
+    }
+}
+
+static void track_set_range(void *job, int row0, int row1)
+{
+    ((track_job *)job)->row0 = row0;
+    ((track_job *)job)->row1 = row1;
+}
+
+/* Returns 0, or -1 when the row buffer cannot be allocated. out: (B, 48) as the rows, summed over each image;
+   active (B,) or NULL. */
+int fe_track_level(int B, int H, int W, const float *X, const float *I_kf, const float *Wt, const float *depth_ok,
+                   const float *I_stack, const double *cam, const double *T, const double *ab, double min_z,
+                   double delta, int want_normal, const unsigned char *active, int nthreads, double *out)
+{
+    double *rows = (double *)malloc(sizeof(double) * 48 * (size_t)B * H);
+    if (!rows)
+        return -1;
+    track_args args = {B, H, W, X, I_kf, Wt, depth_ok, I_stack, cam, T, ab, min_z, delta, want_normal, active, rows};
+    for (size_t k = 0; k < (size_t)48 * B * H; ++k)
+        rows[k] = NAN; /* rows a thread could not compute (no memory) stay NaN */
+    track_job jobs[64];
+    for (int t = 0; t < 64; ++t)
+        jobs[t].a = &args;
+    parallel_rows(track_thread, jobs, sizeof(track_job), B * H, nthreads, track_set_range);
+    for (int b = 0; b < B; ++b) {
+        double *o = out + 48 * b;
+        memset(o, 0, 48 * sizeof(double));
+        for (int i = 0; i < H; ++i) {
+            const double *r = rows + (size_t)48 * (b * H + i);
+            for (int e = 0; e < 48; ++e)
+                o[e] += r[e];
+        }
+    }
+    free(rows);
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   Discrete depth search, patch_depth = "per_pixel" (depth_search.py: discrete_depth_search, the candidate loop).
+
+   Candidate k of pixel p puts it at inverse depth rho = lo + span k/(n-1); its ray in the current camera's
+   grid_sample coordinates is q = P + rho kt, g = clamp(q_xy / max(q_z, tiny), -2, 2), pixel (g + 1)/2 (size - 1).
+   I_f and a ones image are sampled bilinearly there with zero padding (w and the support s). Over the 3x3 patch of
+   every interior pixel: s_b = sum w, s_1 = sum s, s_bb = sum w^2, s_ab = sum w A (A = a I_kf + b at the same
+   pixel); NCC = (s_ab - s_a9 s_b) / sqrt(max(s_bb - s_b^2/9, var_floor)) * inv_sd_a (zero_mean), else
+   s_ab / sqrt(max(s_bb, tiny)) * inv_sd_a; plus min(s_1 - full_support, 0) 1e12 (candidates whose patch leaves
+   I_f sink below any NCC). Out, per interior pixel: the best score (first maximum), its k, and the lowest score. */
+
+typedef struct {
+    int B, H, W, n;
+    const float *A, *s_a9, *inv_sd_a, *I_f, *lo, *span, *P, *kt;
+    int zero_mean;
+    float var_floor, full_support;
+    float *best, *worst;
+    int *best_k;
+    int el0, el1;
+} search_job;
+
+__attribute__((noinline, optimize("no-tree-vectorize"))) static void sample_with_support(
+    int n, const float *I, int H, int W, const float *ix, const float *iy, float *w, float *sup)
+{
+    for (int j = 0; j < n; ++j) {
+        const float x = ix[j], y = iy[j];
+        const int inside = (x > -1.f) & (x < (float)W) & (y > -1.f) & (y < (float)H); /* some tap inside (not NaN) */
+        const float xs = inside ? x : -0.5f, ys = inside ? y : -0.5f;
+        const int x0 = (int)(xs + 1.f) - 1, y0 = (int)(ys + 1.f) - 1, x1 = x0 + 1, y1 = y0 + 1; /* floor */
+        const float fx1 = (float)x1 - xs, fx0 = xs - (float)x0, fy1 = (float)y1 - ys, fy0 = ys - (float)y0;
+        const float mx0 = (float)(x0 >= 0), mx1 = (float)(x1 < W), my0 = (float)(y0 >= 0), my1 = (float)(y1 < H);
+        const int cx0 = x0 < 0 ? 0 : x0, cx1 = x1 >= W ? W - 1 : x1, cy0 = y0 < 0 ? 0 : y0, cy1 = y1 >= H ? H - 1 : y1;
+        const float nw = fx1 * fy1 * (mx0 * my0), ne = fx0 * fy1 * (mx1 * my0);
+        const float sw = fx1 * fy0 * (mx0 * my1), se = fx0 * fy0 * (mx1 * my1);
+        const float v = nw * I[cy0 * W + cx0] + ne * I[cy0 * W + cx1] + sw * I[cy1 * W + cx0] + se * I[cy1 * W + cx1];
+        const float m = (float)inside;
+        w[j] = v * m;
+        sup[j] = (nw + ne + sw + se) * m;
+    }
+}
+
+static void search_elements(const search_job *J)
+{
+    const int H = J->H, W = J->W, N = H * W, h = H - 2, wi = W - 2, n = J->n;
+    float *buf = (float *)malloc(sizeof(float) * (size_t)6 * N);
+    if (!buf)
+        return; /* outputs stay NaN (pre-filled by the caller) */
+    float *restrict ix = buf, *restrict iy = buf + N, *restrict wv = buf + 2 * (size_t)N;
+    float *restrict sp = buf + 3 * (size_t)N, *restrict w2 = buf + 4 * (size_t)N, *restrict wa = buf + 5 * (size_t)N;
+    const float tiny = 1.17549435e-38f, sxw = 0.5f * (float)(W - 1), syh = 0.5f * (float)(H - 1);
+    const float zm = J->zero_mean ? 1.f : 0.f, vfloor = J->zero_mean ? J->var_floor : tiny, full = J->full_support;
+    for (int b = J->el0; b < J->el1; ++b) {
+        const float *restrict P0 = J->P + (size_t)3 * N * b, *restrict P1 = P0 + N, *restrict P2 = P1 + N;
+        const float *restrict lo = J->lo + (size_t)N * b, *restrict span = J->span + (size_t)N * b;
+        const float *restrict A = J->A + (size_t)N * b;
+        const float *restrict I = J->I_f + (size_t)N * b;
+        const float k0 = J->kt[3 * b], k1 = J->kt[3 * b + 1], k2 = J->kt[3 * b + 2];
+        const float *restrict sa9 = J->s_a9 + (size_t)h * wi * b, *restrict isd = J->inv_sd_a + (size_t)h * wi * b;
+        float *restrict best = J->best + (size_t)h * wi * b, *restrict worst = J->worst + (size_t)h * wi * b;
+        int *restrict bk = J->best_k + (size_t)h * wi * b;
+        for (int p = 0; p < h * wi; ++p) {
+            best[p] = -INFINITY;
+            worst[p] = INFINITY;
+            bk[p] = 0;
+        }
+        for (int k = 0; k < n; ++k) {
+            const float frac = (float)k / (float)(n - 1);
+#pragma GCC ivdep
+            for (int p = 0; p < N; ++p) {
+                const float rho = lo[p] + span[p] * frac;
+                const float qx = P0[p] + rho * k0, qy = P1[p] + rho * k1, qz = P2[p] + rho * k2;
+                const float iden = 1.f / (qz > tiny ? qz : tiny);
+                float gx = qx * iden, gy = qy * iden;
+                gx = gx < -2.f ? -2.f : (gx > 2.f ? 2.f : gx);
+                gy = gy < -2.f ? -2.f : (gy > 2.f ? 2.f : gy);
+                ix[p] = (gx + 1.f) * sxw;
+                iy[p] = (gy + 1.f) * syh;
+            }
+            sample_with_support(N, I, H, W, ix, iy, wv, sp);
+#pragma GCC ivdep
+            for (int p = 0; p < N; ++p) {
+                w2[p] = wv[p] * wv[p];
+                wa[p] = wv[p] * A[p];
+            }
+            for (int i = 0; i < h; ++i) {
+                const float *restrict r0 = wv + (size_t)i * W, *restrict r1 = r0 + W, *restrict r2 = r1 + W;
+                const float *restrict s0 = sp + (size_t)i * W, *restrict s1 = s0 + W, *restrict s2 = s1 + W;
+                const float *restrict q0 = w2 + (size_t)i * W, *restrict q1 = q0 + W, *restrict q2 = q1 + W;
+                const float *restrict a0 = wa + (size_t)i * W, *restrict a1 = a0 + W, *restrict a2 = a1 + W;
+                const float *restrict m9 = sa9 + (size_t)i * wi, *restrict sd = isd + (size_t)i * wi;
+                float *restrict bo = best + (size_t)i * wi, *restrict wo = worst + (size_t)i * wi;
+                int *restrict ko = bk + (size_t)i * wi;
+#pragma GCC ivdep
+                for (int j = 0; j < wi; ++j) {
+                    const float sb = r0[j] + r0[j + 1] + r0[j + 2] + r1[j] + r1[j + 1] + r1[j + 2] + r2[j] + r2[j + 1] + r2[j + 2];
+                    const float s1s = s0[j] + s0[j + 1] + s0[j + 2] + s1[j] + s1[j + 1] + s1[j + 2] + s2[j] + s2[j + 1] + s2[j + 2];
+                    const float sbb = q0[j] + q0[j + 1] + q0[j + 2] + q1[j] + q1[j + 1] + q1[j + 2] + q2[j] + q2[j + 1] + q2[j + 2];
+                    const float sab = a0[j] + a0[j + 1] + a0[j + 2] + a1[j] + a1[j + 1] + a1[j + 2] + a2[j] + a2[j + 1] + a2[j + 2];
+                    const float cov = sab - zm * m9[j] * sb;
+                    const float vraw = sbb - zm * sb * sb * (1.f / 9.f);
+                    const float vb = vraw > vfloor ? vraw : vfloor;
+                    const float pen = s1s - full;
+                    const float score = cov / sqrtf(vb) * sd[j] + (pen < 0.f ? pen : 0.f) * 1e12f;
+                    const int upd = score > bo[j];
+                    bo[j] = upd ? score : bo[j];
+                    ko[j] = upd ? k : ko[j];
+                    wo[j] = score < wo[j] ? score : wo[j];
+                }
+            }
+        }
+    }
+    free(buf);
+}
+
+static void *search_thread(void *p)
+{
+    search_elements((const search_job *)p);
+    return NULL;
+}
+
+static void search_set_range(void *job, int el0, int el1)
+{
+    ((search_job *)job)->el0 = el0;
+    ((search_job *)job)->el1 = el1;
+}
+
+/* A, I_f, lo, span (B,H,W); s_a9, inv_sd_a (B,H-2,W-2); P (B,3,H,W); kt (B,3); out best, worst (B,H-2,W-2) float,
+   best_k int. Elements are split over the threads. Returns 0. */
+int fe_depth_search(int B, int H, int W, int n_samples, const float *A, const float *s_a9, const float *inv_sd_a,
+                    const float *I_f, const float *lo, const float *span, const float *P, const float *kt,
+                    int zero_mean, double var_floor, double full_support, int nthreads, float *best, float *worst,
+                    int *best_k)
+{
+    const size_t n_out = (size_t)B * (H - 2) * (W - 2);
+    for (size_t k = 0; k < n_out; ++k) {
+        best[k] = NAN;
+        worst[k] = NAN;
+        best_k[k] = 0;
+    }
+    search_job jobs[64];
+    for (int t = 0; t < 64; ++t) {
+        search_job j = {B, H, W, n_samples, A, s_a9, inv_sd_a, I_f, lo, span, P, kt, zero_mean, (float)var_floor,
+                        (float)full_support, best, worst, best_k, 0, 0};
+        jobs[t] = j;
+    }
+    parallel_rows(search_thread, jobs, sizeof(search_job), B, nthreads, search_set_range);
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   Pyramid levels of the alignment (tracking.py: _build_levels / _make_level / masked_downsample).
+
+   fe_level_data: per pixel of one level, ok = ok_in and X = K^-1 (u, v, 1) / mu finite; X (3 planes, 0 where not
+   ok), W_out = ok ? W : 0, ok_out = ok as 0/1, and I_stack = [I, fx dI/du, fy dI/dv] with central differences
+   (I[u+1] - I[u-1]) / 2, 0 on the border.
+   fe_level_down: the 2x2 child level: I_f, I_kf by block means; mu and W by means over the children with ok;
+   ok_child = any child ok (odd last row / column dropped). */
+
+int fe_level_data(int B, int H, int W, const float *I_f, const float *mu, const float *ok_in, const float *Wt,
+                  const double *cam, float *X, float *I_stack, float *W_out, float *ok_out)
+{
+    const size_t N = (size_t)H * W;
+    for (int b = 0; b < B; ++b) {
+        const double *c = cam + 5 * b;
+        const float fx = (float)c[0], s = (float)c[1], cx = (float)c[2], fy = (float)c[3], cy = (float)c[4];
+        const float *I = I_f + N * b, *m = mu + N * b, *o = ok_in + N * b, *w = Wt + N * b;
+        float *X0 = X + 3 * N * b, *X1 = X0 + N, *X2 = X1 + N;
+        float *S0 = I_stack + 3 * N * b, *S1 = S0 + N, *S2 = S1 + N, *wo = W_out + N * b, *oo = ok_out + N * b;
+        for (int i = 0; i < H; ++i) {
+            const float ry = ((float)i - cy) / fy;
+            for (int j = 0; j < W; ++j) {
+                const size_t p = (size_t)i * W + j;
+                const float rx = ((float)j - cx - s * ry) / fx;
+                const float id = 1.f / (o[p] != 0.f ? m[p] : 1.f);
+                const float x = rx * id, y = ry * id, z = id;
+                const int ok = (o[p] != 0.f) & isfinite(x) & isfinite(y) & isfinite(z);
+                X0[p] = ok ? x : 0.f;
+                X1[p] = ok ? y : 0.f;
+                X2[p] = ok ? z : 0.f;
+                wo[p] = ok ? w[p] : 0.f;
+                oo[p] = (float)ok;
+                S0[p] = I[p];
+                S1[p] = (j > 0 && j < W - 1) ? fx * (0.5f * (I[p + 1] - I[p - 1])) : 0.f;
+                S2[p] = (i > 0 && i < H - 1) ? fy * (0.5f * (I[p + W] - I[p - W])) : 0.f;
+            }
+        }
+    }
+    return 0;
+}
+
+int fe_level_down(int B, int H, int W, const float *I_f, const float *I_kf, const float *mu, const float *Wt,
+                  const float *ok, float *I_f2, float *I_kf2, float *mu2, float *W2, float *ok2)
+{
+    const int h = H / 2, w = W / 2;
+    const size_t N = (size_t)H * W, n = (size_t)h * w;
+    for (int b = 0; b < B; ++b) {
+        for (int i = 0; i < h; ++i) {
+            for (int j = 0; j < w; ++j) {
+                const size_t p00 = N * b + (size_t)(2 * i) * W + 2 * j, p10 = p00 + W, p01 = p00 + 1, p11 = p10 + 1;
+                const size_t q = n * b + (size_t)i * w + j;
+                I_f2[q] = 0.25f * (I_f[p00] + I_f[p10] + I_f[p01] + I_f[p11]);
+                I_kf2[q] = 0.25f * (I_kf[p00] + I_kf[p10] + I_kf[p01] + I_kf[p11]);
+                const float o00 = ok[p00] != 0.f, o10 = ok[p10] != 0.f, o01 = ok[p01] != 0.f, o11 = ok[p11] != 0.f;
+                const float cnt = 0.25f * (o00 + o10 + o01 + o11);
+                const float sm = 0.25f * ((o00 != 0.f ? mu[p00] : 0.f) + (o10 != 0.f ? mu[p10] : 0.f) +
+                                          (o01 != 0.f ? mu[p01] : 0.f) + (o11 != 0.f ? mu[p11] : 0.f));
+                const float sw = 0.25f * ((o00 != 0.f ? Wt[p00] : 0.f) + (o10 != 0.f ? Wt[p10] : 0.f) +
+                                          (o01 != 0.f ? Wt[p01] : 0.f) + (o11 != 0.f ? Wt[p11] : 0.f));
+                mu2[q] = cnt > 0.f ? sm / cnt : 0.f;
+                W2[q] = cnt > 0.f ? sw / cnt : 0.f;
+                ok2[q] = cnt > 0.f ? 1.f : 0.f;
+            }
+        }
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   tau^2 of one pixel of epipolar error (depth_filter.py: tau2_one_pixel). q(rho) = P + rho kt in pixels (times
+   depth); the projections at lo and hi are q_xy / q_z (q_z = 0: / 1), d_lambda their distance; where d_lambda >=
+   min_parallax, both q_z > 0 and d_lambda is finite, tau^2 = min(((hi - lo) / d_lambda)^2 tau_lambda^2, tau2_max),
+   else tau2_max. */
+
+int fe_tau2(int B, int H, int W, const float *lo, const float *hi, const float *P, const float *kt, double tau_l2,
+            double min_parallax, double tau2_max, float *out)
+{
+    const size_t N = (size_t)H * W;
+    const float tl2 = (float)tau_l2, mp = (float)min_parallax, tmax = (float)tau2_max;
+    for (int b = 0; b < B; ++b) {
+        const float *restrict l = lo + N * b, *restrict h = hi + N * b;
+        const float *restrict P0 = P + 3 * N * b, *restrict P1 = P0 + N, *restrict P2 = P1 + N;
+        const float k0 = kt[3 * b], k1 = kt[3 * b + 1], k2 = kt[3 * b + 2];
+        float *restrict o = out + N * b;
+#pragma GCC ivdep
+        for (size_t p = 0; p < N; ++p) {
+            const float zl = P2[p] + k2 * l[p], zh = P2[p] + k2 * h[p];
+            const float dl = zl != 0.f ? zl : 1.f, dh = zh != 0.f ? zh : 1.f;
+            const float dx = (P0[p] + k0 * h[p]) / dh - (P0[p] + k0 * l[p]) / dl;
+            const float dy = (P1[p] + k1 * h[p]) / dh - (P1[p] + k1 * l[p]) / dl;
+            const float ax = fabsf(dx), ay = fabsf(dy), m = ax > ay ? ax : ay;
+            const float ms = m > 0.f ? m : 1.f, rx = ax / ms, ry = ay / ms;
+            const float d_lambda = m * sqrtf(rx * rx + ry * ry); /* hypot without overflow */
+            const int ok = (d_lambda >= mp) & (zl > 0.f) & (zh > 0.f) & (d_lambda - d_lambda == 0.f);
+            const float q = (h[p] - l[p]) / (ok ? d_lambda : 1.f);
+            const float t = q * q * tl2;
+            o[p] = ok ? (t < tmax ? t : tmax) : tmax;
+        }
+    }
+    return 0;
+}

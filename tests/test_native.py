@@ -1,0 +1,211 @@
+"""The fused C kernels (frontend_eval.native) against the torch code they replace on the CPU.
+
+Each kernel is compared with the eager torch path of the same function, run with ``native.disabled()``, on a
+real synthetic street pair (moving cars, simulated predictions, a perturbed pose): the torch path is the
+reference (it is also what runs on GPUs). Float32 arithmetic in a different order gives differences of order
+1e-6 relative; the tolerances below are a few times that.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from frontend_eval import geometry as G
+from frontend_eval import native
+from frontend_eval.datasets import open_dataset
+from frontend_eval.frontend import tracking as TR
+from frontend_eval.frontend.depth_filter import tau2_one_pixel
+from frontend_eval.frontend.depth_search import discrete_depth_search, discrete_depth_search_reference
+from frontend_eval.predictors import make_predictor
+
+synthetic = pytest.importorskip("frontend_eval.datasets.synthetic")
+pytestmark = pytest.mark.skipif(not native.available(), reason=f"native kernels: {native.status()}")
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """(I_f, I_kf, μ, W, K, T_f_kf ground truth) for frames 0 (keyframe) and 2 of a street sequence, B = 2
+    (the second element with a skewed K and half of the depth invalid)."""
+    out = tmp_path_factory.mktemp("street")
+    synthetic.generate("street", out, frames=4, seed=5)
+    ds = open_dataset(out)
+    seq = ds.sequence(ds.sequence_names[0])
+    pred = make_predictor("simulated", seq).predict(seq, [0])
+    kf, f = seq[0], seq[2]
+    I_kf = torch.from_numpy(kf.gray).float()
+    I_f = torch.from_numpy(f.gray).float()
+    mu = torch.as_tensor(pred.inv_depth[0]).float()
+    Wm = torch.as_tensor(pred.inlier_prob[0]).float()
+    K = torch.from_numpy(seq.K).float()
+    T_f_kf = torch.from_numpy(np.linalg.inv(f.T_w_c) @ kf.T_w_c).float()
+    K2 = K.clone()
+    K2[0, 1] = 3.0  # skew
+    mu2 = mu.clone()
+    mu2[:, : mu.shape[1] // 2] = float("nan")
+    return (torch.stack([I_f, I_f]), torch.stack([I_kf, I_kf]), torch.stack([mu, mu2]), torch.stack([Wm, Wm]),
+            torch.stack([K, K2]), torch.stack([T_f_kf, T_f_kf]))
+
+
+def _perturbed(T: torch.Tensor) -> np.ndarray:
+    xi = torch.tensor([0.02, -0.01, 0.05, 0.002, -0.003, 0.001], dtype=torch.float64)
+    return (G.se3_exp(xi[None]) @ T.double()).numpy()
+
+
+def test_level_data_matches_torch(pair):
+    I_f, I_kf, mu, Wm, K, _ = pair
+    nat = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)
+    with native.disabled():
+        ref = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)
+    for a, b in zip(nat, ref):
+        assert torch.equal(a.depth_ok, b.depth_ok)
+        torch.testing.assert_close(a.W, b.W, rtol=1e-6, atol=1e-7)
+        torch.testing.assert_close(a.I_kf, b.I_kf, rtol=1e-6, atol=1e-7)
+        torch.testing.assert_close(a.I_f_stack, b.I_f_stack, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(a.X, b.X, rtol=1e-5, atol=1e-6)
+        assert torch.equal(a.cam, b.cam)
+
+
+@pytest.mark.parametrize("level", [0, 1, 3])
+def test_track_level_matches_torch(pair, level):
+    """|V|, Σ W huber(r), Σ W|r| and the normal equations H, g of one level against _residuals/_normal_equations."""
+    I_f, I_kf, mu, Wm, K, T = pair
+    params = TR.TrackingParams()
+    with native.disabled():
+        lv = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)[level]
+    T_np, ab = _perturbed(T), np.array([[1.05, 0.02], [0.97, -0.01]])
+    w = TR._residuals(lv, torch.from_numpy(T_np).float(), torch.from_numpy(ab).float(), params.min_z)
+    sums = TR._sums(w, lv.W, params)
+    H_ref, g_ref = TR._normal_equations(lv, w, sums[:, 0], ab, params)
+    abs_ref = TR._abs_error(w, lv.W).double().numpy()
+
+    st = TR._NativeEval.residuals(lv, T_np, ab, params)
+    sums_n = TR._NativeEval.sums(lv, st, params)
+    H_n, g_n = TR._NativeEval.normal(lv, st, sums_n[:, 0], ab, params)
+    assert sums_n[:, 0].min() > 100
+    np.testing.assert_array_equal(sums_n[:, 0], sums[:, 0])  # the same pixels are in V
+    np.testing.assert_allclose(sums_n[:, 1], sums[:, 1], rtol=2e-5)
+    np.testing.assert_allclose(st.out[:, 47] / sums_n[:, 0], abs_ref, rtol=2e-5)
+    scale = np.abs(H_ref).max(axis=(1, 2), keepdims=True)
+    np.testing.assert_allclose(H_n / scale, H_ref / scale, atol=2e-5)
+    np.testing.assert_allclose(g_n, g_ref, atol=2e-5 * np.abs(g_ref).max())
+
+
+def test_track_level_is_independent_of_threads_and_skips_inactive(pair):
+    I_f, I_kf, mu, Wm, K, T = pair
+    lv = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)[0]
+    args = (lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(), _perturbed(T), np.array([[1.0, 0.0]] * 2),
+            1e-3, 9 / 255, True)
+    one = native.track_level(*args, min_pixels_per_thread=10**9)
+    two = native.track_level(*args, min_pixels_per_thread=1)
+    np.testing.assert_array_equal(one, two)
+    part = native.track_level(*args, active=np.array([False, True]))
+    np.testing.assert_array_equal(part[0], 0.0)
+    np.testing.assert_array_equal(part[1], one[1])
+
+
+def test_track_matches_torch(pair):
+    """The whole coarse-to-fine alignment: the same pose (to 1e-4 m / rad), a, b, |V| and status."""
+    I_f, I_kf, mu, Wm, K, T = pair
+    init = torch.from_numpy(_perturbed(T)).float()
+    nat = TR.track(I_f, I_kf, mu, K, Wm, T_f_kf_init=init)
+    with native.disabled():
+        ref = TR.track(I_f, I_kf, mu, K, Wm, T_f_kf_init=init)
+    assert not ref.failed.any() and not nat.failed.any()
+    torch.testing.assert_close(nat.T_f_kf, ref.T_f_kf, atol=1e-4, rtol=0)
+    torch.testing.assert_close(nat.a, ref.a, atol=1e-4, rtol=0)
+    torch.testing.assert_close(nat.b, ref.b, atol=1e-4, rtol=0)
+    assert (nat.n_valid - ref.n_valid).abs().max() <= 0.001 * ref.n_valid.min()
+    torch.testing.assert_close(nat.cost, ref.cost, rtol=1e-3, atol=0)
+    # and it recovers the true pose as well as the torch path does
+    err = lambda r: (r.T_f_kf[:, :3, 3] - T[:, :3, 3]).norm(dim=-1)  # noqa: E731
+    assert (err(nat) - err(ref)).abs().max() < 1e-4
+
+
+@pytest.mark.parametrize("zero_mean", [True, False])
+def test_depth_search_matches_torch(pair, zero_mean):
+    I_f, I_kf, mu, _, K, T = pair
+    mu = torch.nan_to_num(mu, nan=0.1)
+    sigma = 0.2 * mu
+    kw = dict(a=torch.tensor([1.02, 0.98]), b=torch.tensor([0.01, -0.02]), zero_mean=zero_mean,
+              ncc_threshold=0.5 if zero_mean else 0.95, require_full_range=True)
+    nat = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, **kw)
+    with native.disabled():
+        ref = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, **kw)
+    agree = (nat.has_measurement == ref.has_measurement).float().mean()
+    assert agree > 0.999
+    both = nat.has_measurement & ref.has_measurement
+    assert both.sum() > 1000
+    same = torch.isclose(nat.measurement, ref.measurement, rtol=1e-5) | ~both
+    assert same.float().mean() > 0.999  # the rest are near-ties between two candidates
+    # the winning scores where both measured, against the float64 reference implementation: the native pass is as
+    # close to it as the torch float32 path (where the current patch is nearly flat, its variance Σw² − (Σw)²/9 is
+    # float32 cancellation noise in either path)
+    r64 = discrete_depth_search_reference(I_kf.double(), I_f.double(), mu.double(), sigma.double(), T.double(),
+                                          K.double(), n_samples=8, **kw)
+    err_nat = (nat.best_ncc.double() - r64.best_ncc)[both].abs()
+    err_ref = (ref.best_ncc.double() - r64.best_ncc)[both].abs()
+    for q in (0.5, 0.9, 0.99):
+        assert torch.quantile(err_nat, q) <= 1.5 * torch.quantile(err_ref, q) + 1e-6, q
+    assert torch.quantile(err_nat, 0.5) < 1e-5
+    assert torch.equal(torch.isfinite(nat.best_ncc), torch.isfinite(ref.best_ncc))
+
+
+def test_disabled_by_environment():
+    code = "from frontend_eval import native; print(native.available(), native.status())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "FRONTEND_EVAL_NATIVE": "0"}).stdout
+    assert out.split() == ["False", "disabled"]
+
+
+def test_build_failure_falls_back_with_a_reason(tmp_path):
+    """A source that does not compile: the kernels are unavailable, status says why, and tracking still runs."""
+    bad = tmp_path / "kernels.c"
+    bad.write_text("this is not C\n")
+    code = (
+        "import pathlib, torch; from frontend_eval import native; native._SOURCE = pathlib.Path(%r);"
+        "from frontend_eval.frontend.tracking import track;"
+        "I = torch.rand(1, 32, 48); r = track(I, I, torch.full((1, 32, 48), 0.2), torch.tensor([[[40., 0, 24], [0, 40, 16], [0, 0, 1]]]));"
+        "print(native.available()); print(native.status()); print(tuple(r.T_f_kf.shape))" % str(bad)
+    )
+    env = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path / "cache")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    lines = out.strip().splitlines()
+    assert lines[0] == "False"
+    assert lines[1].startswith("unavailable:") and "kernels.c" in lines[1]
+    assert lines[2] == "(1, 4, 4)"  # the torch path ran
+
+
+def test_params_dataclass_unchanged_by_native():
+    """The native path is an implementation detail: no tracking parameter selects it."""
+    names = {f.name for f in dataclasses.fields(TR.TrackingParams)}
+    assert not any("native" in n for n in names)
+
+
+def test_tau2_matches_torch(pair):
+    _, _, mu, _, K, T = pair
+    mu = torch.nan_to_num(mu, nan=0.1)
+    mu[0, :4] = 1e-4  # far: clamped ranges; and some points behind the current camera after a turn
+    T2 = T.clone()
+    T2[1] = torch.from_numpy(_perturbed(T[1:2])[0]).float()
+    T2[1, :3, 3] += torch.tensor([0.0, 0.0, -40.0])
+    sigma = 0.2 * mu
+    nat = tau2_one_pixel(mu, sigma, T2, K)
+    with native.disabled():
+        ref = tau2_one_pixel(mu, sigma, T2, K)
+        r64 = tau2_one_pixel(mu.double(), sigma.double(), T2.double(), K.double())
+    assert torch.equal(nat == 1e8, ref == 1e8)  # the same pixels without a usable parallax
+    assert (ref == 1e8).any() and (ref < 1e8).float().mean() > 0.5
+    # near the epipole δλ is a difference of nearly equal projections: float32 noise in both paths, so both are
+    # held to the float64 computation
+    err_nat = ((nat.double() - r64) / r64).abs()
+    err_ref = ((ref.double() - r64) / r64).abs()
+    for q in (0.5, 0.99, 0.9999):
+        assert torch.quantile(err_nat.flatten(), q) <= 2 * torch.quantile(err_ref.flatten(), q) + 1e-6, q
+    assert torch.quantile(err_nat.flatten(), 0.99) < 1e-4
