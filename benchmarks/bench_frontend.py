@@ -12,6 +12,7 @@ The paper reports 3-5 Hz (Newton's method, TensorFlow, GTX 1070).
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import resource
 import tempfile
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from frontend_eval import native
 from frontend_eval.datasets import open_dataset
 from frontend_eval.datasets.synthetic import generate
 from frontend_eval.frontend.pipeline import run_snippets
@@ -66,9 +68,13 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="single-stream snippets timed (the median is kept)")
     ap.add_argument("--batch-repeats", type=int, default=3, help="batched runs timed (the median is kept)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--torch-only", action="store_true",
+                    help="run the torch code paths only (no fused C kernels: frontend_eval.native)")
     ap.add_argument("--default-malloc", action="store_true",
                     help="leave glibc's malloc as it is (the CLI tunes it: runtime.keep_freed_memory_for_reuse)")
     args = ap.parse_args()
+    if args.torch_only:
+        os.environ["FRONTEND_EVAL_NATIVE"] = "0"
     torch.set_num_threads(args.threads)
     malloc_tuned = False if args.default_malloc else keep_freed_memory_for_reuse()
     setting = get_setting(args.setting)
@@ -90,14 +96,14 @@ def main() -> None:
     out = {"single_stream_fps": single_fps, "batched_fps": batched_fps,
            "single_stream_fps_best": 4 / single[0][0], "batched_fps_best": 4 * args.batch / batched[0][0], "batch": args.batch, "device": args.device,
            "setting": setting.name, "threads": torch.get_num_threads(), "peak_rss_mb": peak_rss_mb,
-           "torch": torch.__version__, "malloc_tuned": malloc_tuned,
+           "torch": torch.__version__, "malloc_tuned": malloc_tuned, "native_kernels": native.status(),
            "single_stage_ms_per_frame": _ms_per_frame(st_single, 4),
            "batched_stage_ms_per_frame": _ms_per_frame(st_batch, 4 * args.batch)}
     if args.json:
         print(json.dumps(out, indent=2))
         return
     print(f"front-end ({setting.name}), 5-frame snippets at 128x416, prediction excluded, device {args.device}, "
-          f"{out['threads']} threads")
+          f"{out['threads']} threads; native kernels: {out['native_kernels']}")
     print(f"single stream   {single_fps:8.2f} frames/s (median of {args.repeats}; best {out['single_stream_fps_best']:.2f})")
     print(f"batched (B={args.batch:<3}) {batched_fps:8.2f} frames/s (median of {args.batch_repeats}; best "
           f"{out['batched_fps_best']:.2f})")

@@ -209,3 +209,18 @@ def test_tau2_matches_torch(pair):
     for q in (0.5, 0.99, 0.9999):
         assert torch.quantile(err_nat.flatten(), q) <= 2 * torch.quantile(err_ref.flatten(), q) + 1e-6, q
     assert torch.quantile(err_nat.flatten(), 0.99) < 1e-4
+
+
+def test_depth_search_threads_give_the_same_result(pair):
+    """Split over elements (B >= threads) or over candidates (a single stream): bit-identical to one thread."""
+    I_f, I_kf, mu, _, K, T = pair
+    mu = torch.nan_to_num(mu, nan=0.1)
+    lo, span = 0.8 * mu, 0.4 * mu
+    P, kt = G.projected_rays(T, K, *mu.shape[1:], torch.tensor([[2 / 415, 0, -1], [0, 2 / 127, -1], [0, 0, 1.0]]))
+    inner = torch.rand(2, mu.shape[1] - 2, mu.shape[2] - 2, generator=torch.Generator().manual_seed(0))
+    for B in (1, 2):
+        args = (I_kf[:B], inner[:B], inner[:B] + 1, I_f[:B], lo[:B], span[:B], P[:B], kt[:B], 8, True, 1e-8, 9 - 1e-4)
+        one = native.depth_search(*args, min_pixels_per_thread=10**12)
+        two = native.depth_search(*args, min_pixels_per_thread=1)
+        for a, b in zip(one, two):
+            assert torch.equal(a, b)

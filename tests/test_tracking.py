@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from frontend_eval import geometry as G
+from frontend_eval import native
 from frontend_eval.frontend.tracking import (
     TrackingParams,
     constant_motion_guess,
@@ -361,7 +362,8 @@ def test_cache_sized_chunks_give_the_same_result(clean_pair, box_pair):
     Wt = torch.stack([torch.ones_like(mu0), (~mask1).double(), torch.ones_like(mu0)]).float()
     T_init = torch.stack([torch.eye(4), pose(0.0, 0.0, -0.8).float(), pose(0.05, 0.0, -0.3).float()])
     K = K_KITTI.float().expand(3, 3, 3)
-    whole = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=0))
-    pieces = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=H * W))  # 1 at level 0
+    with native.disabled():  # chunks are a torch-path device (the native pass streams row by row)
+        whole = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=0))
+        pieces = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=H * W))  # 1 at level 0
     assert torch.equal(whole.T_f_kf, pieces.T_f_kf) and torch.equal(whole.iterations, pieces.iterations)
     assert torch.equal(whole.a, pieces.a) and torch.equal(whole.cost, pieces.cost)

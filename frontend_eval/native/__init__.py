@@ -198,7 +198,7 @@ def track_level(X, I_kf, W, depth_ok, I_stack, cam: np.ndarray, T: np.ndarray, a
 
 
 def depth_search(A, s_a9, inv_sd_a, I_f, lo, span, P, kt, n_samples: int, zero_mean: bool, var_floor: float,
-                 full_support: float, min_pixels_per_thread: int = 131072):
+                 full_support: float, min_pixels_per_thread: int = 32768):
     """The candidate loop of the per-pixel depth search in one fused pass (see kernels.c, fe_depth_search):
     A = a·I_kf + b, I_f, lo, span (B,H,W); s_a9, inv_sd_a (B,H−2,W−2); P (B,3,H,W), kt (B,3) float32 CPU tensors
     -> (best score, its candidate index int64, lowest score), each (B,H−2,W−2) tensors."""
@@ -208,9 +208,11 @@ def depth_search(A, s_a9, inv_sd_a, I_f, lo, span, P, kt, n_samples: int, zero_m
     best = torch.empty(B, H - 2, W - 2, dtype=torch.float32)
     worst = torch.empty_like(best)
     best_k = torch.empty(B, H - 2, W - 2, dtype=torch.int32)
-    n_threads = max(1, min(threads(), B, (B * H * W * n_samples // 8) // max(min_pixels_per_thread, 1)))
-    L.fe_depth_search(B, H, W, int(n_samples), *(_ptr(t) for t in ins), int(bool(zero_mean)), float(var_floor),
+    n_threads = max(1, min(threads(), (B * H * W * n_samples // 8) // max(min_pixels_per_thread, 1)))
+    rc = L.fe_depth_search(B, H, W, int(n_samples), *(_ptr(t) for t in ins), int(bool(zero_mean)), float(var_floor),
                       float(full_support), n_threads, _ptr(best), _ptr(worst), _ptr(best_k))
+    if rc != 0:
+        raise MemoryError("fe_depth_search: could not allocate its per-thread buffers")
     return best, best_k.long(), worst
 
 

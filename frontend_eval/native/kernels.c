@@ -270,7 +270,7 @@ typedef struct {
     float var_floor, full_support;
     float *best, *worst;
     int *best_k;
-    int el0, el1;
+    int el0, el1, k0, k1; /* elements [el0, el1), candidates [k0, k1) */
 } search_job;
 
 __attribute__((noinline, optimize("no-tree-vectorize"))) static void sample_with_support(
@@ -317,7 +317,7 @@ static void search_elements(const search_job *J)
             worst[p] = INFINITY;
             bk[p] = 0;
         }
-        for (int k = 0; k < n; ++k) {
+        for (int k = J->k0; k < J->k1; ++k) {
             const float frac = (float)k / (float)(n - 1);
 #pragma GCC ivdep
             for (int p = 0; p < N; ++p) {
@@ -379,7 +379,9 @@ static void search_set_range(void *job, int el0, int el1)
 }
 
 /* A, I_f, lo, span (B,H,W); s_a9, inv_sd_a (B,H-2,W-2); P (B,3,H,W); kt (B,3); out best, worst (B,H-2,W-2) float,
-   best_k int. Elements are split over the threads. Returns 0. */
+   best_k int. With at least as many elements as threads the elements are split over the threads; else (a single
+   stream) the candidates are, each thread keeping its own best, merged in candidate order (the first maximum
+   wins, as in one pass). Returns 0, or -1 when a buffer cannot be allocated. */
 int fe_depth_search(int B, int H, int W, int n_samples, const float *A, const float *s_a9, const float *inv_sd_a,
                     const float *I_f, const float *lo, const float *span, const float *P, const float *kt,
                     int zero_mean, double var_floor, double full_support, int nthreads, float *best, float *worst,
@@ -391,13 +393,61 @@ int fe_depth_search(int B, int H, int W, int n_samples, const float *A, const fl
         worst[k] = NAN;
         best_k[k] = 0;
     }
+    if (nthreads < 1)
+        nthreads = 1;
+    if (nthreads > 64)
+        nthreads = 64;
+    const int split_candidates = B < nthreads && n_samples >= 2 * nthreads;
+    if (!split_candidates) {
+        search_job jobs[64];
+        for (int t = 0; t < 64; ++t) {
+            search_job j = {B, H, W, n_samples, A, s_a9, inv_sd_a, I_f, lo, span, P, kt, zero_mean,
+                            (float)var_floor, (float)full_support, best, worst, best_k, 0, 0, 0, n_samples};
+            jobs[t] = j;
+        }
+        parallel_rows(search_thread, jobs, sizeof(search_job), B, nthreads, search_set_range);
+        return 0;
+    }
+    float *fbuf = (float *)malloc(sizeof(float) * 2 * n_out * (size_t)(nthreads - 1));
+    int *kbuf = (int *)malloc(sizeof(int) * n_out * (size_t)(nthreads - 1));
+    if (!fbuf || !kbuf) {
+        free(fbuf);
+        free(kbuf);
+        return -1;
+    }
     search_job jobs[64];
-    for (int t = 0; t < 64; ++t) {
+    pthread_t tid[64];
+    int started[64] = {0};
+    for (int t = 0; t < nthreads; ++t) {
+        float *bo = t == 0 ? best : fbuf + 2 * n_out * (t - 1), *wo = t == 0 ? worst : bo + n_out;
+        int *ko = t == 0 ? best_k : kbuf + n_out * (t - 1);
         search_job j = {B, H, W, n_samples, A, s_a9, inv_sd_a, I_f, lo, span, P, kt, zero_mean, (float)var_floor,
-                        (float)full_support, best, worst, best_k, 0, 0};
+                        (float)full_support, bo, wo, ko, 0, B, n_samples * t / nthreads, n_samples * (t + 1) / nthreads};
         jobs[t] = j;
     }
-    parallel_rows(search_thread, jobs, sizeof(search_job), B, nthreads, search_set_range);
+    for (int t = 1; t < nthreads; ++t)
+        started[t] = pthread_create(&tid[t], NULL, search_thread, &jobs[t]) == 0;
+    search_thread(&jobs[0]);
+    for (int t = 1; t < nthreads; ++t) {
+        if (started[t])
+            pthread_join(tid[t], NULL);
+        else
+            search_thread(&jobs[t]);
+    }
+    for (int t = 1; t < nthreads; ++t) { /* later candidates replace only a strictly better score */
+        const float *bo = jobs[t].best, *wo = jobs[t].worst;
+        const int *ko = jobs[t].best_k;
+        for (size_t p = 0; p < n_out; ++p) {
+            if (bo[p] > best[p]) {
+                best[p] = bo[p];
+                best_k[p] = ko[p];
+            }
+            if (wo[p] < worst[p])
+                worst[p] = wo[p];
+        }
+    }
+    free(fbuf);
+    free(kbuf);
     return 0;
 }
 
