@@ -171,7 +171,8 @@ def test_build_failure_falls_back_with_a_reason(tmp_path):
     code = (
         "import pathlib, torch; from frontend_eval import native; native._SOURCE = pathlib.Path(%r);"
         "from frontend_eval.frontend.tracking import track;"
-        "I = torch.rand(1, 32, 48); r = track(I, I, torch.full((1, 32, 48), 0.2), torch.tensor([[[40., 0, 24], [0, 40, 16], [0, 0, 1]]]));"
+        "I = torch.rand(1, 32, 48); K = torch.tensor([[[40., 0, 24], [0, 40, 16], [0, 0, 1]]]);"
+        "r = track(I, I, torch.full((1, 32, 48), 0.2), K);"
         "print(native.available()); print(native.status()); print(tuple(r.T_f_kf.shape))" % str(bad)
     )
     env = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path / "cache")}

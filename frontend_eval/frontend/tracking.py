@@ -192,9 +192,14 @@ def _new_jacobian_buffer(I_kf: Tensor) -> Tensor:
     return J
 
 
-def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l, prepared=None) -> _Level:
+def _camera(K_l: Tensor) -> Tensor:
+    """(fx, s, cx, fy, cy) of K (B,3,3): -> (B,5) float64 on the CPU."""
+    return torch.stack([K_l[:, 0, 0], K_l[:, 0, 1], K_l[:, 0, 2], K_l[:, 1, 1], K_l[:, 1, 2]], 1).double().cpu()
+
+
+def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l, prepared=None, cam=None) -> _Level:
     """One _Level from the images, μ, its validity and W at that level (prepared: (X, I_stack, W·ok, ok 0/1) from
-    the native kernel, else computed here)."""
+    the native kernel, else computed here; cam: _camera(K_l) when already at hand)."""
     B, H, W = I_kf_l.shape
     sx, sy = 2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)
     fx, s, cx, fy, cy = K_l[:, 0, 0], K_l[:, 0, 1], K_l[:, 0, 2], K_l[:, 1, 1], K_l[:, 1, 2]
@@ -221,7 +226,7 @@ def _make_level(I_f_l, I_kf_l, mu_l, ok_l, W_l, K_l, prepared=None) -> _Level:
         grid_offset=torch.stack([cx * sx - 1.0, cy * sy - 1.0], 1).view(B, 1, 1, 2),
         grid_skew=(s * sx).view(B, 1, 1) if bool((s != 0).any()) else None,
         ok_f=ok_f,
-        cam=torch.stack([fx, s, cx, fy, cy], 1).double().cpu(),
+        cam=_camera(K_l) if cam is None else cam,
     )
 
 
@@ -253,9 +258,9 @@ def _build_levels_native(I_f, I_kf, inv_depth, K, weights, levels):
         if lvl > 0:
             I_f_l, I_kf_l, mu_l, W_l, ok_l = native.level_down(I_f_l, I_kf_l, mu_l, W_l, ok_l)
         K_l = G.pyramid_intrinsics(K, lvl)
-        cam = torch.stack([K_l[:, 0, 0], K_l[:, 0, 1], K_l[:, 0, 2], K_l[:, 1, 1], K_l[:, 1, 2]], 1)
-        prepared = native.level_data(I_f_l, mu_l, ok_l, W_l, cam.double().numpy())
-        out.append(_make_level(I_f_l, I_kf_l, None, None, None, K_l, prepared))
+        cam = _camera(K_l)
+        prepared = native.level_data(I_f_l, mu_l, ok_l, W_l, cam.numpy())
+        out.append(_make_level(I_f_l, I_kf_l, None, None, None, K_l, prepared, cam))
     return out
 
 
@@ -351,9 +356,7 @@ def _level_objective(lv: _Level, T: Tensor, ab: Tensor, params: TrackingParams):
     (the native pass where it applies)."""
     if _evaluator(lv, params) is _NativeEval:
         ab_np = ab.detach().cpu().double().numpy()
-        out = native.track_level(lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(),
-                                 T.detach().cpu().double().numpy(), ab_np, params.min_z, params.huber_delta,
-                                 want_normal=False)
+        out = _native_pass(lv, T.detach().cpu().double().numpy(), ab_np, params, False)
         cost = _cost_np(out[:, 45:47], ab_np, params)
         err = out[:, 47] / np.maximum(out[:, 45], 1.0)
         dev, dt = lv.I_kf.device, lv.I_kf.dtype
@@ -432,8 +435,7 @@ class _NativeEval:
 
     @staticmethod
     def residuals(lv: _Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams, active=None) -> _NativeState:
-        return _NativeState(native.track_level(lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(), T, ab,
-                                               params.min_z, params.huber_delta, want_normal=True, active=active))
+        return _NativeState(_native_pass(lv, T, ab, params, True, active))
 
     @staticmethod
     def sums(lv: _Level, st: _NativeState, params: TrackingParams) -> np.ndarray:
@@ -444,6 +446,13 @@ class _NativeEval:
         A = native.symmetric_9x9(st.out[:, :45])
         A *= (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]
         return _add_affine_prior(A[:, :8, :8].copy(), A[:, :8, 8].copy(), ab, params)
+
+
+def _native_pass(lv: _Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams, want_normal: bool,
+                 active=None) -> np.ndarray:
+    """native.track_level on a level: -> (B,48) (see there)."""
+    return native.track_level(lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(), T, ab, params.min_z,
+                              params.huber_delta, want_normal=want_normal, active=active)
 
 
 def _evaluator(lv: _Level, params: TrackingParams):

@@ -101,10 +101,16 @@ def _declare(lib) -> None:
                                    p]
 
 
+def _is_disabled() -> bool:
+    """Switched off by disabled() or by FRONTEND_EVAL_NATIVE=0 (false, no, off)."""
+    return bool(_disabled_depth) or os.environ.get("FRONTEND_EVAL_NATIVE", "1").strip().lower() in (
+        "0", "false", "no", "off")
+
+
 def lib():
     """The loaded kernels (ctypes.CDLL), or None when they are unavailable or disabled (see status())."""
     global _lib, _status, _tried
-    if _disabled_depth or os.environ.get("FRONTEND_EVAL_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+    if _is_disabled():
         return None
     if _tried:
         return _lib
@@ -132,7 +138,7 @@ def available() -> bool:
 
 def status() -> str:
     """One line: loaded (with the compiler and flags), disabled, or why they are unavailable."""
-    if _disabled_depth or os.environ.get("FRONTEND_EVAL_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+    if _is_disabled():
         return "disabled"
     lib()
     return _status
