@@ -225,3 +225,14 @@ def test_depth_search_threads_give_the_same_result(pair):
         two = native.depth_search(*args, min_pixels_per_thread=1)
         for a, b in zip(one, two):
             assert torch.equal(a, b)
+
+
+def test_a_new_build_replaces_older_ones(tmp_path):
+    stale = tmp_path / "native" / "fe_kernels_0123456789abcdef.so"
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"old build")
+    code = "from frontend_eval import native; print(native.available())"
+    env = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.strip() == "True"
+    assert not stale.exists() and len(list(stale.parent.glob("fe_kernels_*.so"))) == 1

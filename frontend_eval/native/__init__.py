@@ -8,7 +8,7 @@ that both paths give the same numbers.
 
 The shared library is built once per source version, compiler flags and machine into the user's cache directory
 (``$FRONTEND_EVAL_CACHE`` or ``$XDG_CACHE_HOME/frontend-eval`` or ``~/.cache/frontend-eval``), written under a
-temporary name and renamed, so concurrent first uses are safe.
+temporary name and renamed, so concurrent first uses are safe; builds of older versions are then removed.
 """
 
 from __future__ import annotations
@@ -79,6 +79,10 @@ def _build(cc: str) -> Path:
             first = next((ln for ln in lines if "error" in ln), lines[0] if lines else f"exit status {proc.returncode}")
             raise RuntimeError(f"{cc} failed on {_SOURCE}: {first.strip()[:300]}")
         os.replace(tmp, target)
+        for old in out_dir.glob("fe_kernels_*.so"):  # builds of other versions (a loaded one stays mapped)
+            if old != target:
+                with contextlib.suppress(OSError):
+                    old.unlink()
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
