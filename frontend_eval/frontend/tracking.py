@@ -385,12 +385,14 @@ def _normal_equations(lv: _Level, w: _Warp, n_valid: np.ndarray, ab: np.ndarray,
         J, Jw = J.double(), Jw.double()
     A = torch.bmm(Jw.view(B * H_, 9, W_), J.view(B * H_, 9, W_).transpose(1, 2))  # rows of [[H, g], [gᵀ, rᵀΩr]]
     A = A.view(B, H_, 9, 9).sum(1, dtype=torch.float64).cpu().numpy()
-    A *= (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]
-    return _add_affine_prior(A[:, :8, :8].copy(), A[:, :8, 8].copy(), ab, params)
+    return _system_from_sums(A, n_valid, ab, params)
 
 
-def _add_affine_prior(Hm: np.ndarray, g: np.ndarray, ab: np.ndarray, params: TrackingParams):
-    """The regulariser w[(a−1)² + b²] of eq. (5) in H (B,8,8) and g (B,8), in place: -> (H, g)."""
+def _system_from_sums(A: np.ndarray, n_valid: np.ndarray, ab: np.ndarray, params: TrackingParams):
+    """H, g of eq. (5) from A = Σ_V (Ω/δ) [J r][J r]ᵀ (B,9,9): H = δA₈ₓ₈/|V| and g = δA_{:8,8}/|V|, plus the
+    regulariser w[(a−1)² + b²] (2w on the a, b diagonal, 2w(a−1, b) in g): -> (H (B,8,8), g (B,8))."""
+    A = A * (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]  # a new array: H, g are its views
+    Hm, g = A[:, :8, :8], A[:, :8, 8]
     w2 = 2.0 * params.w_affine
     Hm[:, 6, 6] += w2
     Hm[:, 7, 7] += w2
@@ -443,9 +445,7 @@ class _NativeEval:
 
     @staticmethod
     def normal(lv: _Level, st: _NativeState, n_valid: np.ndarray, ab: np.ndarray, params: TrackingParams):
-        A = native.symmetric_9x9(st.out[:, :45])
-        A *= (params.huber_delta / np.maximum(n_valid, 1.0))[:, None, None]
-        return _add_affine_prior(A[:, :8, :8].copy(), A[:, :8, 8].copy(), ab, params)
+        return _system_from_sums(native.symmetric_9x9(st.out[:, :45]), n_valid, ab, params)
 
 
 def _native_pass(lv: _Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams, want_normal: bool,

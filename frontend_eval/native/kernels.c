@@ -415,6 +415,9 @@ int fe_depth_search(int B, int H, int W, int n_samples, const float *A, const fl
         free(kbuf);
         return -1;
     }
+    for (size_t k = 0; k < 2 * n_out * (size_t)(nthreads - 1); ++k)
+        fbuf[k] = NAN; /* a thread that cannot allocate its buffer leaves NaN, which the merge never takes */
+    memset(kbuf, 0, sizeof(int) * n_out * (size_t)(nthreads - 1));
     search_job jobs[64];
     pthread_t tid[64];
     int started[64] = {0};
