@@ -110,14 +110,24 @@ def test_track_level_is_independent_of_threads_and_skips_inactive(pair):
     np.testing.assert_array_equal(part[1], one[1])
 
 
-def test_track_matches_torch(pair):
-    """The whole coarse-to-fine alignment: the same pose (to 1e-4 m / rad), a, b, |V| and status."""
+@pytest.mark.parametrize("solver,multistart", [("gn", False), ("lm", False), ("gn", True)])
+def test_track_matches_torch(pair, solver, multistart):
+    """The whole coarse-to-fine alignment (fe_pyramid + fe_align, the controller in C, against the torch levels
+    and the Python controller): the same pose (to 1e-4 m / rad), a, b, |V|, status and about the same iterations;
+    with extra starts, the same start is chosen (a far one that must lose, and one near the truth)."""
     I_f, I_kf, mu, Wm, K, T = pair
+    params = TR.TrackingParams(solver=solver)
     init = torch.from_numpy(_perturbed(T)).float()
-    nat = TR.track(I_f, I_kf, mu, K, Wm, T_f_kf_init=init)
+    guesses = None
+    if multistart:
+        far = init.clone()
+        far[:, 2, 3] += 3.0
+        guesses = torch.stack([far, T.float()])
+    nat = TR.track(I_f, I_kf, mu, K, Wm, T_f_kf_init=init, params=params, extra_guesses=guesses)
     with native.disabled():
-        ref = TR.track(I_f, I_kf, mu, K, Wm, T_f_kf_init=init)
+        ref = TR.track(I_f, I_kf, mu, K, Wm, T_f_kf_init=init, params=params, extra_guesses=guesses)
     assert not ref.failed.any() and not nat.failed.any()
+    assert (nat.iterations - ref.iterations).abs().max() <= 2 + 0.1 * ref.iterations.max()
     torch.testing.assert_close(nat.T_f_kf, ref.T_f_kf, atol=1e-4, rtol=0)
     torch.testing.assert_close(nat.a, ref.a, atol=1e-4, rtol=0)
     torch.testing.assert_close(nat.b, ref.b, atol=1e-4, rtol=0)
@@ -126,6 +136,36 @@ def test_track_matches_torch(pair):
     # and it recovers the true pose as well as the torch path does
     err = lambda r: (r.T_f_kf[:, :3, 3] - T[:, :3, 3]).norm(dim=-1)  # noqa: E731
     assert (err(nat) - err(ref)).abs().max() < 1e-4
+
+
+def test_align_is_independent_of_threads(pair):
+    """fe_align shares the elements out over the threads: each element's numbers are bit-identical either way."""
+    I_f, I_kf, mu, Wm, K, T = pair
+    params = TR.TrackingParams()
+    levels, stats = native.pyramid(I_f, I_kf, mu, Wm, TR._pyramid_cameras(K, 4))
+    Ts = np.stack([_perturbed(T), _perturbed(T)])
+    Ts[1, :, 2, 3] += 0.5
+    args = ([(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam) for lv in levels], Ts, np.ones((2, 2, 2)) * [1, 0],
+            np.ones((2, 2), bool), (10, 15, 20, 20), 1, False, params.min_z, params.huber_delta, params.w_affine,
+            params.lm_lambda0, params.step_tol, params.rel_cost_tol)
+    one = native.align(*args, min_pixels_per_thread=10**9)
+    two = native.align(*args, min_pixels_per_thread=1)
+    for a, b in zip(one, two):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(one[3] > 0) and np.isfinite(one[0]).all()
+
+
+def test_pyramid_statistics_match_torch(pair):
+    """fe_pyramid's per-element usable-pixel count, median depth (torch.nanmedian's lower median) and frame std."""
+    I_f, I_kf, mu, Wm, K, _ = pair
+    mu = mu.clone()
+    mu[0, 0, :9] = 0.0  # not usable: <= 0
+    mu[0, 1, :5] = -1.0
+    _, stats = native.pyramid(I_f, I_kf, mu, Wm, TR._pyramid_cameras(K, 4))
+    ok = TR.valid_inverse_depth(mu)
+    np.testing.assert_array_equal(stats[:, 0], ok.sum((1, 2)).numpy())
+    np.testing.assert_array_equal(stats[:, 1], TR._median_depth(mu, ok).double().numpy())
+    np.testing.assert_allclose(stats[:, 2], I_f.reshape(2, -1).double().std(1).numpy(), rtol=1e-9)
 
 
 @pytest.mark.parametrize("zero_mean", [True, False])

@@ -248,19 +248,12 @@ def _build_levels(I_f, I_kf, inv_depth, K, weights, levels):
 
 
 def _build_levels_native(I_f, I_kf, inv_depth, K, weights, levels):
-    """_build_levels with the pixel work in the native kernels (level_down, level_data): the same levels."""
+    """_build_levels with the pixel work in one native call (native.pyramid): the same levels."""
+    cams = _pyramid_cameras(K, levels)
     out = []
-    I_f_l, I_kf_l, W_l = I_f.contiguous(), I_kf.contiguous(), weights.contiguous()
-    ok_b = valid_inverse_depth(inv_depth)
-    mu_l = torch.where(ok_b, inv_depth, torch.zeros_like(inv_depth))
-    ok_l = ok_b.to(I_f.dtype)
-    for lvl in range(levels):
-        if lvl > 0:
-            I_f_l, I_kf_l, mu_l, W_l, ok_l = native.level_down(I_f_l, I_kf_l, mu_l, W_l, ok_l)
-        K_l = G.pyramid_intrinsics(K, lvl)
-        cam = _camera(K_l)
-        prepared = native.level_data(I_f_l, mu_l, ok_l, W_l, cam.numpy())
-        out.append(_make_level(I_f_l, I_kf_l, None, None, None, K_l, prepared, cam))
+    for lvl, lv in enumerate(native.pyramid(I_f, I_kf, inv_depth, weights, cams)[0]):
+        out.append(_make_level(lv.I_f, lv.I_kf, None, None, None, G.pyramid_intrinsics(K, lvl),
+                               (lv.X, lv.I_stack, lv.W, lv.ok), torch.from_numpy(lv.cam)))
     return out
 
 
@@ -639,6 +632,29 @@ def _align_chunked(lv: _Level, T, ab, active, n_iter, params: TrackingParams, it
     return tuple(np.concatenate(x) for x in zip(*parts))
 
 
+def _align_pyramid(levels, Ts, abs_, act, n_multi: int, params: TrackingParams):
+    """Coarse to fine by _align_level: C starts per element (Ts (C,B,4,4), abs_ (C,B,2), act (C,B), float64 / bool
+    numpy) on the coarsest n_multi levels, then the start of lowest cost there on the finer levels
+    -> (T (B,4,4), ab (B,2), iterations (B,) int64, chosen start (B,) int64)."""
+    C, B = Ts.shape[:2]
+    Ts, abs_, act = Ts.reshape(C * B, 4, 4), abs_.reshape(C * B, 2), act.reshape(C * B)
+    iters = np.zeros(C * B, dtype=np.int64)
+    lvl_order = list(reversed(range(params.pyramid_levels)))
+    for lvl in lvl_order[:n_multi]:
+        n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
+        Ts, abs_, cost_c = _align_chunked(levels[lvl].repeat(C), Ts, abs_, act, n_iter, params, iters)
+    sel = np.zeros(B, dtype=np.int64)
+    if C > 1:
+        sel = np.where(act, cost_c, np.inf).reshape(C, B).argmin(0)
+        pick = sel * B + np.arange(B)
+        Ts, abs_, act = Ts[pick], abs_[pick], act[pick]
+        iters = iters.reshape(C, B).sum(0)
+    for lvl in lvl_order[n_multi:]:
+        n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
+        Ts, abs_, _ = _align_chunked(levels[lvl], Ts, abs_, act, n_iter, params, iters)
+    return Ts, abs_, iters, sel
+
+
 def track(
     I_f: Tensor,
     I_kf: Tensor,
@@ -656,7 +672,10 @@ def track(
 
     extra_guesses (C,B,4,4): further initial poses (like DSO's several motion guesses). All C + 1 starts are
     aligned on the coarsest ``params.multistart_levels`` levels; per element the one of lowest cost there goes on
-    to the finer levels, and the failure tests compare against that start."""
+    to the finer levels, and the failure tests compare against that start.
+
+    On the CPU with the native kernels (frontend_eval.native) the pyramid and the whole controller run in C
+    (the same steps as _build_levels and _align_level, which are the reference and the path on other devices)."""
     params = params or TrackingParams()
     _check_inputs(I_f, I_kf, inv_depth_kf, K, weights, T_f_kf_init, ab_init, extra_guesses)
     dev, dt = I_f.device, torch.float32
@@ -666,84 +685,147 @@ def track(
     I_f, I_kf, mu = I_f.to(dt), I_kf.to(dev, dt), inv_depth_kf.to(dev, dt)
     K = K.to(dev, dt)
     weights = torch.ones_like(I_kf) if weights is None else weights.to(dev, dt)
-    weights = torch.where(torch.isfinite(weights), weights.clamp_min(0), torch.zeros_like(weights))
     eye = torch.eye(4, dtype=dt, device=dev).expand(B, 4, 4)
     ab_id = torch.tensor([1.0, 0.0], dtype=dt, device=dev).expand(B, 2)
     T0 = eye if T_f_kf_init is None else T_f_kf_init.to(dev, dt)
     ab0 = ab_id if ab_init is None else ab_init.to(dev, dt)
+    starts = torch.stack([T0] + ([] if extra_guesses is None else list(extra_guesses.to(dev, dt).unbind(0))))
+    if not params.accumulate_float64 and native.usable(I_f, I_kf, mu, weights):
+        out = _track_native(I_f, I_kf, mu, K, weights, starts, ab0, params)
+    else:
+        out = _track_torch(I_f, I_kf, mu, K, weights, starts, ab0, params)
+    return _result(out, params, dev)
 
-    levels = _build_levels(I_f, I_kf, mu, K, weights, params.pyramid_levels)
-    depth_ok0 = levels[0].depth_ok > 0
-    n_depth = depth_ok0.reshape(B, -1).sum(-1)
-    ab_finite = torch.isfinite(ab0).all(-1)
-    starts = [T0] + ([] if extra_guesses is None else list(extra_guesses.to(dev, dt).unbind(0)))
-    C = len(starts)
-    Ts = torch.cat(starts)  # (C·B,4,4)
-    init_finite = torch.isfinite(Ts).all(-1).all(-1) & ab_finite.repeat(C)
-    Ts = torch.where(init_finite[:, None, None], Ts, eye.repeat(C, 1, 1))
-    abs_ = torch.where(init_finite[:, None], ab0.repeat(C, 1), ab_id.repeat(C, 1))
-    active = (n_depth > 0).repeat(C) & init_finite
 
-    iters = np.zeros(C * B, dtype=np.int64)
-    Ts_np, ab_np = Ts.double().cpu().numpy(), abs_.double().cpu().numpy()
-    act_np = active.cpu().numpy()
+class _Aligned(NamedTuple):
+    """What both alignment paths hand to _result, float64 / int64 / bool numpy, (B, ...)."""
+
+    T: np.ndarray  # (B,4,4) the estimate (float32 values)
+    ab: np.ndarray  # (B,2)
+    T0: np.ndarray  # (B,4,4) the chosen start (as given, may be non-finite)
+    init_finite: np.ndarray  # (B,) bool: that start and ab_init are finite
+    cost: np.ndarray  # eq. (5) at level 0 at T, ab
+    cost_init: np.ndarray  # ... at the start (identity / (1, 0) where not finite)
+    n_valid: np.ndarray  # |V| at level 0, int64
+    abs_err: np.ndarray  # Σ_V W|r| / |V| at level 0
+    n_depth: np.ndarray  # pixels with usable inverse depth at level 0, int64
+    median_depth: np.ndarray  # median keyframe depth 1/μ over them (NaN where none)
+    frame_std: np.ndarray  # intensity std of the current frame
+    iterations: np.ndarray  # int64, all levels (and all starts)
+
+
+def _starts(starts: np.ndarray, ab0: np.ndarray, n_depth: np.ndarray):
+    """The C starts made finite: starts (C,B,4,4), ab0 (B,2), n_depth (B,) numpy -> (T (C,B,4,4), ab (C,B,2) float64,
+    init_finite (C,B), active (C,B) bool): identity and (1, 0) replace a start where it or ab0 is not finite."""
+    C, B = starts.shape[:2]
+    init_finite = np.isfinite(starts).all((-1, -2)) & np.isfinite(ab0).all(-1)[None]
+    Ts = np.where(init_finite[..., None, None], starts, np.eye(4))
+    abs_ = np.where(init_finite[..., None], ab0[None], np.array([1.0, 0.0]))
+    return Ts, abs_, init_finite, init_finite & (n_depth > 0)[None]
+
+
+def _pyramid_cameras(K: Tensor, levels: int) -> np.ndarray:
+    """(fx, s, cx, fy, cy) of geometry.pyramid_intrinsics(K, l) for every level (its float32 arithmetic):
+    K (B,3,3) -> (L,B,5) float64."""
+    k = K.detach().cpu().numpy().astype(np.float32)
+    half, out = np.float32(0.5), []
+    for lvl in range(levels):
+        s = np.float32(2.0**lvl)
+        out.append(np.stack([k[:, 0, 0] / s, k[:, 0, 1] / s, (k[:, 0, 2] + half) / s - half, k[:, 1, 1] / s,
+                             (k[:, 1, 2] + half) / s - half], 1))
+    return np.stack(out).astype(np.float64)
+
+
+def _track_native(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params: TrackingParams) -> _Aligned:
+    """track's alignment by the native kernels: fe_pyramid, then fe_align (float32 CPU inputs)."""
+    levels, stats = native.pyramid(I_f, I_kf, mu, weights, _pyramid_cameras(K, params.pyramid_levels))
+    n_depth = np.rint(stats[:, 0]).astype(np.int64)
+    starts_np = starts.double().numpy()
+    ab0_np = ab0.double().numpy()
+    Ts, abs_, init_finite, active = _starts(starts_np, ab0_np, n_depth)
+    C, B = Ts.shape[:2]
     n_multi = min(params.multistart_levels, params.pyramid_levels) if C > 1 else 0
-    lvl_order = list(reversed(range(params.pyramid_levels)))
-    for lvl in lvl_order[:n_multi]:
-        n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
-        Ts_np, ab_np, cost_c = _align_chunked(levels[lvl].repeat(C), Ts_np, ab_np, act_np, n_iter, params, iters)
-    if C > 1:
-        cost_c = np.where(act_np, cost_c, np.inf).reshape(C, B)
-        sel = cost_c.argmin(0) * B + np.arange(B)
-        Ts_np, ab_np, act_np = Ts_np[sel], ab_np[sel], act_np[sel]
-        sel_t = torch.from_numpy(sel).to(dev)
-        T0, active, init_finite = torch.cat(starts)[sel_t], active[sel_t], init_finite[sel_t]
-        iters = iters.reshape(C, B).sum(0)
-    for lvl in lvl_order[n_multi:]:
-        n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
-        Ts_np, ab_np, _ = _align_chunked(levels[lvl], Ts_np, ab_np, act_np, n_iter, params, iters)
-    T = torch.from_numpy(Ts_np).to(dev, dt)
-    ab = torch.from_numpy(ab_np).to(dev, dt)
-    iters = torch.from_numpy(iters).to(dev)
+    T, ab, lvl0, iters, sel = native.align(
+        [(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam) for lv in levels], Ts, abs_, active,
+        params.iterations[::-1], n_multi, params.solver == "lm", params.min_z, params.huber_delta,
+        params.w_affine, params.lm_lambda0, params.step_tol, params.rel_cost_tol)
+    idx = np.arange(B)
+    return _Aligned(T=T.astype(np.float32).astype(np.float64), ab=ab.astype(np.float32).astype(np.float64),
+                    T0=starts_np[sel, idx], init_finite=init_finite[sel, idx], cost=lvl0[:, 0], cost_init=lvl0[:, 3],
+                    n_valid=np.rint(lvl0[:, 1]).astype(np.int64), abs_err=lvl0[:, 2], n_depth=n_depth,
+                    median_depth=stats[:, 1], frame_std=stats[:, 2], iterations=iters)
 
-    T0s = torch.where(init_finite[:, None, None], T0, eye)
-    cost_init, _, _ = _level_objective(levels[0], T0s, torch.where(init_finite[:, None], ab0, ab_id), params)
-    cost, n_valid, abs_err = _level_objective(levels[0], T, ab, params)
-    valid_ratio = n_valid.to(dt) / n_depth.clamp_min(1).to(dt)
 
-    median_depth = _median_depth(mu, depth_ok0)
-    dt_norm = torch.linalg.vector_norm(T[:, :3, 3] - T0[:, :3, 3], dim=-1)
-    R_rel = T[:, :3, :3] @ T0[:, :3, :3].transpose(-1, -2)
-    rot_deg = torch.rad2deg(torch.linalg.vector_norm(G.so3_log(R_rel), dim=-1))
-
+def _track_torch(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params: TrackingParams) -> _Aligned:
+    """track's alignment by _build_levels and _align_level (any device)."""
+    dev, dt = I_f.device, I_f.dtype
+    B = I_f.shape[0]
+    weights = torch.where(torch.isfinite(weights), weights.clamp_min(0), torch.zeros_like(weights))
+    levels = _build_levels(I_f, I_kf, mu, K, weights, params.pyramid_levels)
+    depth_ok0 = levels[0].depth_ok
+    n_depth = depth_ok0.reshape(B, -1).sum(-1).cpu().numpy().astype(np.int64)
+    starts_np = starts.double().cpu().numpy()
+    Ts, abs_, init_finite, active = _starts(starts_np, ab0.double().cpu().numpy(), n_depth)
+    C = Ts.shape[0]
+    n_multi = min(params.multistart_levels, params.pyramid_levels) if C > 1 else 0
+    T, ab, iters, sel = _align_pyramid(levels, Ts, abs_, active, n_multi, params)
+    idx = np.arange(B)
+    T0, init0 = starts_np[sel, idx], init_finite[sel, idx]
+    T0s, ab0s = Ts[sel, idx], abs_[sel, idx]
+    as_t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(dev, dt)
+    cost_init, _, _ = _level_objective(levels[0], as_t(T0s), as_t(ab0s), params)
+    T32, ab32 = as_t(T), as_t(ab)
+    cost, n_valid, abs_err = _level_objective(levels[0], T32, ab32, params)
     frame_std = I_f.reshape(B, -1).std(dim=1)
-    stats = torch.stack([n_depth.to(dt), init_finite.to(dt),
-                         (torch.isfinite(T).all(-1).all(-1) & torch.isfinite(ab).all(-1)).to(dt),
-                         valid_ratio, cost, cost_init, dt_norm, median_depth, rot_deg, frame_std, ab[:, 0]],
-                        dim=1).cpu().tolist()
+    median = _median_depth(mu, depth_ok0)
+    np_ = lambda x: x.detach().cpu().numpy()
+    return _Aligned(T=np_(T32).astype(np.float64), ab=np_(ab32).astype(np.float64), T0=T0, init_finite=init0,
+                    cost=np_(cost).astype(np.float64), cost_init=np_(cost_init).astype(np.float64),
+                    n_valid=np_(n_valid).astype(np.int64), abs_err=np_(abs_err).astype(np.float64), n_depth=n_depth,
+                    median_depth=np_(median).astype(np.float64), frame_std=np_(frame_std).astype(np.float64),
+                    iterations=iters)
+
+
+def _rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Angle of rotation matrices, atan2(|vee(R − Rᵀ)|/2, (tr R − 1)/2) in degrees: (B,3,3) -> (B,)."""
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    return np.degrees(np.arctan2(0.5 * np.linalg.norm(v, axis=-1), 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)))
+
+
+def _result(out: _Aligned, params: TrackingParams, dev) -> TrackingResult:
+    """The failure tests on an alignment and the TrackingResult (NaN pose, a, b where failed)."""
+    dt = torch.float32
+    valid_ratio = (out.n_valid / np.maximum(out.n_depth, 1)).astype(np.float32)
+    T0 = np.where(out.init_finite[:, None, None], out.T0, np.eye(4))
+    with np.errstate(invalid="ignore"):
+        jump = np.linalg.norm(out.T[:, :3, 3] - T0[:, :3, 3], axis=-1)
+        rot_deg = _rotation_angle_deg(out.T[:, :3, :3] @ T0[:, :3, :3].transpose(0, 2, 1))
+    finite = np.isfinite(out.T).all((-1, -2)) & np.isfinite(out.ab).all(-1)
+    cost32, cost_init32 = out.cost.astype(np.float32), out.cost_init.astype(np.float32)
     reasons = []
-    for s in stats:
+    for i in range(len(out.T)):
         reasons.append(
             _failure_reason(
-                n_depth=int(s[0]), init_finite=bool(s[1]), finite=bool(s[2]), cost_finite=math.isfinite(s[4]),
-                valid_ratio=s[3], cost=s[4], cost_init=s[5], jump=s[6], median_depth=s[7], rot_deg=s[8],
-                params=params,
-            ) or _frame_failure(s[9], s[10], params)
+                n_depth=int(out.n_depth[i]), init_finite=bool(out.init_finite[i]), finite=bool(finite[i]),
+                cost_finite=math.isfinite(cost32[i]), valid_ratio=float(valid_ratio[i]), cost=float(cost32[i]),
+                cost_init=float(cost_init32[i]), jump=float(jump[i]), median_depth=float(out.median_depth[i]),
+                rot_deg=float(rot_deg[i]), params=params,
+            ) or _frame_failure(float(out.frame_std[i]), float(out.ab[i, 0]), params)
         )
-    failed = torch.tensor([bool(s) for s in reasons], dtype=torch.bool, device=dev)
-    nan = torch.tensor(float("nan"), dtype=dt, device=dev)
-    T_out = torch.where(failed[:, None, None], nan, T)
-    ab_out = torch.where(failed[:, None], nan, ab)
+    failed = np.array([bool(r) for r in reasons])
+    as_t = lambda x, d=dt: torch.from_numpy(np.ascontiguousarray(x)).to(dev, d)
+    T_out = np.where(failed[:, None, None], np.nan, out.T)
+    ab_out = np.where(failed[:, None], np.nan, out.ab)
     return TrackingResult(
-        T_f_kf=T_out,
-        a=ab_out[:, 0],
-        b=ab_out[:, 1],
-        valid_ratio=valid_ratio,
-        n_valid=n_valid,
-        photometric_error=abs_err,
-        cost=cost,
-        iterations=iters,
-        failed=failed,
+        T_f_kf=as_t(T_out),
+        a=as_t(ab_out[:, 0]),
+        b=as_t(ab_out[:, 1]),
+        valid_ratio=as_t(valid_ratio),
+        n_valid=as_t(out.n_valid, torch.int64),
+        photometric_error=as_t(out.abs_err),
+        cost=as_t(out.cost),
+        iterations=as_t(out.iterations, torch.int64),
+        failed=as_t(failed, torch.bool),
         reasons=reasons,
     )
 

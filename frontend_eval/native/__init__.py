@@ -23,13 +23,14 @@ import subprocess
 import sys
 import tempfile
 import threading
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
 import torch
 
-__all__ = ["available", "depth_search", "disabled", "level_data", "level_down", "lib", "status", "tau2",
-           "threads", "track_level", "usable"]
+__all__ = ["align", "available", "depth_search", "disabled", "lib", "pyramid", "status", "tau2", "threads",
+           "track_level", "usable"]
 
 _SOURCE = Path(__file__).with_name("kernels.c")
 _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared", "-pthread", "-std=c99"]
@@ -96,10 +97,10 @@ def _declare(lib) -> None:
                                     c_int, p, p, p]
     lib.fe_tau2.restype = c_int
     lib.fe_tau2.argtypes = [c_int, c_int, c_int, p, p, p, p, c_double, c_double, c_double, p]
-    lib.fe_level_data.restype = c_int
-    lib.fe_level_data.argtypes = [c_int, c_int, c_int, p, p, p, p, p, p, p, p, p]
-    lib.fe_level_down.restype = c_int
-    lib.fe_level_down.argtypes = [c_int, c_int, c_int, p, p, p, p, p, p, p, p, p, p]
+    lib.fe_align.restype = c_int
+    lib.fe_align.argtypes = [c_int, c_int, c_int, c_int, c_int, p, p, p, p, p, p, p, p, c_int, p, p, p, p, p]
+    lib.fe_pyramid.restype = c_int
+    lib.fe_pyramid.argtypes = [c_int, c_int, c_int, c_int, p, p, p, p, c_int, p]
     lib.fe_track_level.restype = c_int
     lib.fe_track_level.argtypes = [c_int, c_int, c_int, p, p, p, p, p, p, p, p, c_double, c_double, c_int, p, c_int,
                                    p]
@@ -207,6 +208,38 @@ def track_level(X, I_kf, W, depth_ok, I_stack, cam: np.ndarray, T: np.ndarray, a
     return out
 
 
+def align(levels, T0: np.ndarray, ab0: np.ndarray, active: np.ndarray, n_iter, n_multi: int, lm: bool,
+          min_z: float, delta: float, w_affine: float, lambda0: float, step_tol: float, rel_cost_tol: float,
+          min_pixels_per_thread: int = 8192):
+    """The whole coarse-to-fine alignment in one call (kernels.c, fe_align): ``levels`` finest first, each a tuple
+    (X (B,3,N), I_kf, W, depth_ok (B,H,W), I_stack (B,3,H,W) float32 CPU tensors, cam (B,5) float64 numpy);
+    T0 (C,B,4,4), ab0 (C,B,2) float64 and active (C,B) bool numpy: C starts per element (aligned on the coarsest
+    n_multi levels when C > 1, the cheapest going on); n_iter: maximum iterations per level, finest first.
+    -> (T (B,4,4), ab (B,2), stats (B,4): cost, |V|, Σ W|r|/|V| at level 0 and the chosen start's cost there,
+    iterations (B,) int64, chosen start (B,) int64), numpy."""
+    L_ = lib()
+    C, B = T0.shape[:2]
+    tensors = [[_f32(t) for t in lv[:5]] for lv in levels]
+    dims = np.array([t[1].shape[1:] for t in tensors], dtype=np.int32)
+    ptrs = np.array([[_ptr(t) for t in lv] for lv in tensors], dtype=np.uintp)
+    cams = np.ascontiguousarray(np.stack([np.asarray(lv[5], dtype=np.float64) for lv in levels]))
+    iters_lv = np.ascontiguousarray(n_iter, dtype=np.int32)
+    T0c = np.ascontiguousarray(T0, dtype=np.float64)
+    ab0c = np.ascontiguousarray(ab0, dtype=np.float64)
+    act = np.ascontiguousarray(active, dtype=np.uint8)
+    prm = np.array([min_z, delta, w_affine, lambda0, step_tol, rel_cost_tol], dtype=np.float64)
+    T, ab, stats = np.empty((B, 4, 4)), np.empty((B, 2)), np.empty((B, 4))
+    iters, sel = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int32)
+    n_pix = int(dims[0].prod()) * B
+    n_threads = max(1, min(threads(), B, n_pix // max(min_pixels_per_thread, 1)))
+    rc = L_.fe_align(B, C, len(levels), int(n_multi), int(bool(lm)), _ptr(dims), _ptr(ptrs), _ptr(cams),
+                     _ptr(iters_lv), _ptr(T0c), _ptr(ab0c), _ptr(act), _ptr(prm), n_threads, _ptr(T), _ptr(ab),
+                     _ptr(stats), _ptr(iters), _ptr(sel))
+    if rc != 0:
+        raise MemoryError("fe_align: could not allocate a row buffer")
+    return T, ab, stats, iters, sel.astype(np.int64)
+
+
 def depth_search(A, s_a9, inv_sd_a, I_f, lo, span, P, kt, n_samples: int, zero_mean: bool, var_floor: float,
                  full_support: float, min_pixels_per_thread: int = 32768):
     """The candidate loop of the per-pixel depth search in one fused pass (see kernels.c, fe_depth_search):
@@ -237,27 +270,50 @@ def tau2(lo, hi, P, kt, tau_lambda_px: float, min_parallax_px: float, tau2_max: 
     return out
 
 
-def level_data(I_f, mu, ok, W, cam: np.ndarray):
-    """One pyramid level's alignment data (kernels.c, fe_level_data): I_f, μ, ok (0/1), W (B,H,W) float32 CPU,
-    cam (B,5) (fx, s, cx, fy, cy) -> (X (B,3,N), I_stack (B,3,H,W), W·ok, ok refined by finite X), tensors."""
-    B, H, Wd = I_f.shape
-    ins = [_f32(t) for t in (I_f, mu, ok, W)]
-    cam = np.ascontiguousarray(cam, dtype=np.float64)
-    X = torch.empty(B, 3, H * Wd)
-    stack = torch.empty(B, 3, H, Wd)
-    W_out, ok_out = torch.empty(B, H, Wd), torch.empty(B, H, Wd)
-    lib().fe_level_data(B, H, Wd, *(_ptr(t) for t in ins), _ptr(cam), _ptr(X), _ptr(stack), _ptr(W_out), _ptr(ok_out))
-    return X, stack, W_out, ok_out
+class PyramidLevel(NamedTuple):
+    """One level of the alignment pyramid as the kernels use it (tracking._Level holds the same, and more)."""
+
+    I_f: torch.Tensor  # (B,H,W) current frame
+    I_kf: torch.Tensor  # (B,H,W) keyframe
+    X: torch.Tensor  # (B,3,N) keyframe points (0 where the depth is not usable)
+    I_stack: torch.Tensor  # (B,3,H,W) [I_f, fx ∂I_f/∂u, fy ∂I_f/∂v]
+    W: torch.Tensor  # (B,H,W) pixel weight, 0 where the depth is not usable
+    ok: torch.Tensor  # (B,H,W) 1.0 where the depth is usable
+    cam: np.ndarray  # (B,5) float64 (fx, s, cx, fy, cy)
 
 
-def level_down(I_f, I_kf, mu, W, ok):
-    """The 2x2 child pyramid level (kernels.c, fe_level_down): (B,H,W) float32 CPU tensors -> the same five at
-    (B,H//2,W//2): block means of I_f and I_kf, means of μ and W over the valid children, ok = any valid."""
+def pyramid(I_f, I_kf, mu, W, cams: np.ndarray, min_pixels_per_thread: int = 16384):
+    """Every level of the alignment pyramid in one call (kernels.c, fe_pyramid): I_f, I_kf, μ, W (B,H,W) float32
+    CPU tensors (μ and W as given: non-finite or non-positive μ is not usable, W is cleaned to finite >= 0),
+    cams (L,B,5) float64 per level -> (levels (PyramidLevel, finest first), stats (B,3) float64 numpy: usable
+    pixels at level 0, the lower median of their depth 1/μ (NaN where none), the std of I_f)."""
     B, H, Wd = I_f.shape
-    ins = [_f32(t) for t in (I_f, I_kf, mu, W, ok)]
-    outs = [torch.empty(B, H // 2, Wd // 2) for _ in range(5)]
-    lib().fe_level_down(B, H, Wd, *(_ptr(t) for t in ins), *(_ptr(t) for t in outs))
-    return tuple(outs)
+    L = cams.shape[0]
+    I_f, I_kf, mu, W = (_f32(t) for t in (I_f, I_kf, mu, W))
+    shapes = [(H >> l, Wd >> l) for l in range(L)]
+    # per level: I_f, I_kf (levels > 0), μ, W, ok, X (3), I_stack (3), W_out, ok_out, each its own block (below
+    # glibc's mmap threshold once runtime.keep_freed_memory_for_reuse ran, so they are reused, not faulted in anew)
+    take = lambda n: torch.empty(B * n, dtype=torch.float32)
+    levels, ptrs, scratch = [], [], []
+    for l, (h, w) in enumerate(shapes):
+        n = h * w
+        If_l = I_f if l == 0 else take(n).view(B, h, w)
+        Ikf_l = I_kf if l == 0 else take(n).view(B, h, w)
+        mu_l, W_l, ok_l = (take(n).view(B, h, w) for _ in range(3))
+        X = take(3 * n).view(B, 3, n)
+        stack = take(3 * n).view(B, 3, h, w)
+        W_out, ok_out = take(n).view(B, h, w), take(n).view(B, h, w)
+        scratch += [mu_l, W_l, ok_l]  # alive until the call returns
+        ptrs.append([_ptr(t) for t in (If_l, Ikf_l, mu_l, W_l, ok_l, X, stack, W_out, ok_out)])
+        levels.append(PyramidLevel(If_l, Ikf_l, X, stack, W_out, ok_out, np.ascontiguousarray(cams[l])))
+    ptrs = np.array(ptrs, dtype=np.uintp)
+    cams = np.ascontiguousarray(cams, dtype=np.float64)
+    stats = np.empty((B, 3))
+    n_threads = max(1, min(threads(), B, B * H * Wd // max(min_pixels_per_thread, 1)))
+    rc = lib().fe_pyramid(B, H, Wd, L, _ptr(ptrs), _ptr(cams), _ptr(mu), _ptr(W), n_threads, _ptr(stats))
+    if rc != 0:
+        raise MemoryError("fe_pyramid: could not allocate a scratch buffer")
+    return levels, stats
 
 
 _TRIU = np.triu_indices(9)

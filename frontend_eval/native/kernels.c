@@ -457,13 +457,13 @@ int fe_depth_search(int B, int H, int W, int n_samples, const float *A, const fl
 /* ---------------------------------------------------------------------------------------------------------------
    Pyramid levels of the alignment (tracking.py: _build_levels / _make_level / masked_downsample).
 
-   fe_level_data: per pixel of one level, ok = ok_in and X = K^-1 (u, v, 1) / mu finite; X (3 planes, 0 where not
-   ok), W_out = ok ? W : 0, ok_out = ok as 0/1, and I_stack = [I, fx dI/du, fy dI/dv] with central differences
-   (I[u+1] - I[u-1]) / 2, 0 on the border.
+   fe_level_data (used by fe_pyramid below): per pixel of one level, ok = ok_in and X = K^-1 (u, v, 1) / mu
+   finite; X (3 planes, 0 where not ok), W_out = ok ? W : 0, ok_out = ok as 0/1, and I_stack = [I, fx dI/du,
+   fy dI/dv] with central differences (I[u+1] - I[u-1]) / 2, 0 on the border.
    fe_level_down: the 2x2 child level: I_f, I_kf by block means; mu and W by means over the children with ok;
    ok_child = any child ok (odd last row / column dropped). */
 
-int fe_level_data(int B, int H, int W, const float *I_f, const float *mu, const float *ok_in, const float *Wt,
+static int fe_level_data(int B, int H, int W, const float *I_f, const float *mu, const float *ok_in, const float *Wt,
                   const double *cam, float *X, float *I_stack, float *W_out, float *ok_out)
 {
     const size_t N = (size_t)H * W;
@@ -475,27 +475,40 @@ int fe_level_data(int B, int H, int W, const float *I_f, const float *mu, const 
         float *S0 = I_stack + 3 * N * b, *S1 = S0 + N, *S2 = S1 + N, *wo = W_out + N * b, *oo = ok_out + N * b;
         for (int i = 0; i < H; ++i) {
             const float ry = ((float)i - cy) / fy;
-            for (int j = 0; j < W; ++j) {
-                const size_t p = (size_t)i * W + j;
+            const size_t r = (size_t)i * W;
+#pragma GCC ivdep
+            for (int j = 0; j < W; ++j) { /* branch-free, so that it vectorises; (x - x == 0) is isfinite(x) */
+                const size_t p = r + j;
                 const float rx = ((float)j - cx - s * ry) / fx;
-                const float id = 1.f / (o[p] != 0.f ? m[p] : 1.f);
+                const int od = o[p] != 0.f;
+                const float id = 1.f / (od ? m[p] : 1.f);
                 const float x = rx * id, y = ry * id, z = id;
-                const int ok = (o[p] != 0.f) & isfinite(x) & isfinite(y) & isfinite(z);
+                const int ok = od & (x - x == 0.f) & (y - y == 0.f) & (z - z == 0.f);
                 X0[p] = ok ? x : 0.f;
                 X1[p] = ok ? y : 0.f;
                 X2[p] = ok ? z : 0.f;
                 wo[p] = ok ? w[p] : 0.f;
                 oo[p] = (float)ok;
-                S0[p] = I[p];
-                S1[p] = (j > 0 && j < W - 1) ? fx * (0.5f * (I[p + 1] - I[p - 1])) : 0.f;
-                S2[p] = (i > 0 && i < H - 1) ? fy * (0.5f * (I[p + W] - I[p - W])) : 0.f;
+            }
+            memcpy(S0 + r, I + r, sizeof(float) * (size_t)W);
+            S1[r] = 0.f;
+            S1[r + W - 1] = 0.f;
+#pragma GCC ivdep
+            for (int j = 1; j < W - 1; ++j)
+                S1[r + j] = fx * (0.5f * (I[r + j + 1] - I[r + j - 1]));
+            if (i > 0 && i < H - 1) {
+#pragma GCC ivdep
+                for (int j = 0; j < W; ++j)
+                    S2[r + j] = fy * (0.5f * (I[r + j + W] - I[r + j - W]));
+            } else {
+                memset(S2 + r, 0, sizeof(float) * (size_t)W);
             }
         }
     }
     return 0;
 }
 
-int fe_level_down(int B, int H, int W, const float *I_f, const float *I_kf, const float *mu, const float *Wt,
+static int fe_level_down(int B, int H, int W, const float *I_f, const float *I_kf, const float *mu, const float *Wt,
                   const float *ok, float *I_f2, float *I_kf2, float *mu2, float *W2, float *ok2)
 {
     const int h = H / 2, w = W / 2;
@@ -554,4 +567,486 @@ int fe_tau2(int B, int H, int W, const float *lo, const float *hi, const float *
         }
     }
     return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   The whole coarse-to-fine alignment of every element (tracking.py: track's level loops and _align_level, the
+   Gauss-Newton / Levenberg-Marquardt controller, with _increment and _se3_exp_np), so that an iteration costs no
+   host round trip. Each element is independent: its iterations, steps and convergence are its own, so the
+   elements are shared out over the threads (claimed one at a time), and an element's numbers do not depend on
+   which thread ran it or how many there were. Per evaluation the element's rows are summed in row order exactly as
+   fe_track_level does, so each evaluation gives the same sums as fe_track_level on that element. */
+
+typedef struct {
+    int B, C, L, n_multi, lm;
+    const int *dims;        /* (L, 2) H, W per level, level 0 = finest */
+    const uintptr_t *ptrs;  /* (L, 5) X, I_kf, W, depth_ok, I_stack: (B, ...) float32 per level */
+    const double *cams;     /* (L, B, 5) */
+    const int *n_iter;      /* (L,) maximum iterations at each level */
+    const double *T0, *ab0; /* (C, B, 4, 4), (C, B, 2): the starts (already finite) */
+    const unsigned char *active; /* (C, B) */
+    double min_z, delta, w_affine, lambda0, step_tol, rel_cost_tol;
+    double *T_out, *ab_out, *stats; /* (B, 16), (B, 2), (B, 4): cost, |V|, sum W|r| / |V|, cost of the start */
+    int64_t *iters_out;
+    int *sel_out;
+    int next; /* next element to claim */
+    int failed; /* a buffer could not be allocated */
+} align_args;
+
+/* One evaluation of element b at level l: the 48 sums of fe_track_level for that element. */
+static void eval_element(const align_args *A, int l, int b, const double *T, const double *ab, int want_normal,
+                         double *rows, double *out)
+{
+    const int H = A->dims[2 * l], W = A->dims[2 * l + 1];
+    const size_t N = (size_t)H * W;
+    const uintptr_t *p = A->ptrs + 5 * l;
+    double T12[12];
+    for (int k = 0; k < 12; ++k)
+        T12[k] = T[k]; /* rows 0..2 of the 4x4 */
+    track_args args = {1, H, W, (const float *)p[0] + 3 * N * b, (const float *)p[1] + N * b,
+                       (const float *)p[2] + N * b, (const float *)p[3] + N * b, (const float *)p[4] + 3 * N * b,
+                       A->cams + ((size_t)l * A->B + b) * 5, T12, ab, A->min_z, A->delta, want_normal, NULL, rows};
+    for (size_t k = 0; k < (size_t)48 * H; ++k)
+        rows[k] = NAN;
+    track_rows(&args, 0, H);
+    memset(out, 0, 48 * sizeof(double));
+    for (int i = 0; i < H; ++i)
+        for (int e = 0; e < 48; ++e)
+            out[e] += rows[(size_t)48 * i + e];
+}
+
+/* Eq. (5) from the sums: sum W huber / |V| + w[(a-1)^2 + b^2], inf where |V| = 0 (tracking._cost_np). */
+static double cost_of(const double *S, const double *ab, double w_affine)
+{
+    if (!(S[45] > 0.0))
+        return INFINITY;
+    return S[46] / S[45] + w_affine * ((ab[0] - 1.0) * (ab[0] - 1.0) + ab[1] * ab[1]);
+}
+
+/* H = delta A_8x8 / |V| + 2w E_ab, g = delta A_:8,8 / |V| + 2w (a-1, b) (tracking._system_from_sums). */
+static void system_of(const double *S, const double *ab, double delta, double w_affine, double Hm[64], double g[8])
+{
+    double A[9][9];
+    int e = 0;
+    for (int p = 0; p < 9; ++p)
+        for (int q = p; q < 9; ++q, ++e)
+            A[p][q] = A[q][p] = S[e];
+    const double s = delta / (S[45] > 1.0 ? S[45] : 1.0);
+    for (int p = 0; p < 8; ++p) {
+        for (int q = 0; q < 8; ++q)
+            Hm[8 * p + q] = A[p][q] * s;
+        g[p] = A[p][8] * s;
+    }
+    const double w2 = 2.0 * w_affine;
+    Hm[8 * 6 + 6] += w2;
+    Hm[8 * 7 + 7] += w2;
+    g[6] += w2 * (ab[0] - 1.0);
+    g[7] += w2 * ab[1];
+}
+
+/* x = -(H + diag(lam d + eps))^-1 g by LU with partial pivoting (as LAPACK's gesv); 0 where singular or not
+   finite (tracking._increment). */
+static void damped_step(const double Hm[64], const double g[8], double lam, double x[8])
+{
+    double M[8][8], r[8];
+    double dmax = 0.0;
+    for (int p = 0; p < 8; ++p) {
+        const double d = fabs(Hm[9 * p]);
+        dmax = d > dmax ? d : dmax;
+    }
+    const double eps = 1e-12 * (dmax > 1e-30 ? dmax : 1e-30);
+    for (int p = 0; p < 8; ++p) {
+        for (int q = 0; q < 8; ++q)
+            M[p][q] = Hm[8 * p + q];
+        M[p][p] += Hm[9 * p] * lam + eps;
+        r[p] = g[p];
+    }
+    for (int k = 0; k < 8; ++k) {
+        int piv = k;
+        double best = fabs(M[k][k]);
+        for (int i = k + 1; i < 8; ++i)
+            if (fabs(M[i][k]) > best) {
+                best = fabs(M[i][k]);
+                piv = i;
+            }
+        if (M[piv][k] == 0.0) {
+            memset(x, 0, 8 * sizeof(double));
+            return;
+        }
+        if (piv != k) {
+            for (int q = 0; q < 8; ++q) {
+                const double t = M[k][q];
+                M[k][q] = M[piv][q];
+                M[piv][q] = t;
+            }
+            const double t = r[k];
+            r[k] = r[piv];
+            r[piv] = t;
+        }
+        for (int i = k + 1; i < 8; ++i) {
+            const double f = M[i][k] / M[k][k];
+            for (int q = k + 1; q < 8; ++q)
+                M[i][q] -= f * M[k][q];
+            r[i] -= f * r[k];
+        }
+    }
+    int finite = 1;
+    for (int k = 7; k >= 0; --k) {
+        double s = r[k];
+        for (int q = k + 1; q < 8; ++q)
+            s -= M[k][q] * x[q];
+        x[k] = s / M[k][k];
+    }
+    for (int k = 0; k < 8; ++k) {
+        x[k] = -x[k];
+        finite &= isfinite(x[k]) != 0;
+    }
+    if (!finite)
+        memset(x, 0, 8 * sizeof(double));
+}
+
+/* SE(3) exponential of (v, omega) (geometry.se3_exp): -> T (4x4 row-major). */
+static void se3_exp(const double xi[6], double T[16])
+{
+    const double *v = xi, *w = xi + 3;
+    const double t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = sqrt(t2);
+    const double A = t > 0.0 ? sin(t) / t : 1.0;
+    const double h = 0.5 * t, sh = h > 0.0 ? sin(h) / h : 1.0;
+    const double Bc = 0.5 * sh * sh;
+    const double Cc = t2 < 1e-4 ? 1.0 / 6 - t2 / 120 * (1 - t2 / 42) : (t - sin(t)) / (t2 * t);
+    const double Wm[3][3] = {{0.0, -w[2], w[1]}, {w[2], 0.0, -w[0]}, {-w[1], w[0], 0.0}};
+    double W2[3][3];
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            W2[i][j] = Wm[i][0] * Wm[0][j] + Wm[i][1] * Wm[1][j] + Wm[i][2] * Wm[2][j];
+    for (int i = 0; i < 3; ++i) {
+        double tv = v[i];
+        for (int j = 0; j < 3; ++j) {
+            T[4 * i + j] = A * Wm[i][j] + Bc * W2[i][j] + (i == j ? 1.0 : 0.0);
+            tv += (Bc * Wm[i][j] + Cc * W2[i][j]) * v[j];
+        }
+        T[4 * i + 3] = tv;
+    }
+    T[12] = T[13] = T[14] = 0.0;
+    T[15] = 1.0;
+}
+
+static void mat4_mul(const double *X, const double *Y, double *Z)
+{
+    for (int i = 0; i < 4; ++i)
+        for (int j = 0; j < 4; ++j)
+            Z[4 * i + j] = X[4 * i] * Y[j] + X[4 * i + 1] * Y[4 + j] + X[4 * i + 2] * Y[8 + j] + X[4 * i + 3] * Y[12 + j];
+}
+
+/* _align_level for one element at level l: T (16), ab (2), S (48, the sums at T, ab) updated in place; returns the
+   cost at the returned state and adds the iterations used to *iters. */
+static double align_element_level(const align_args *A, int l, int b, int active, double *T, double *ab, double *S,
+                                  double *rows, int64_t *iters)
+{
+    eval_element(A, l, b, T, ab, 1, rows, S);
+    double cost = cost_of(S, ab, A->w_affine);
+    const int n_iter = A->n_iter[l];
+    if (!(active && S[45] > 0.0) || n_iter == 0)
+        return cost;
+    double lam = A->lm ? A->lambda0 : 0.0;
+    double Hm[64], g[8], delta[8], dT[16], T_new[16], ab_new[2], S_new[48];
+    system_of(S, ab, A->delta, A->w_affine, Hm, g);
+    for (int it = 0; it < n_iter; ++it) {
+        damped_step(Hm, g, lam, delta);
+        se3_exp(delta, dT);
+        mat4_mul(dT, T, T_new);
+        ab_new[0] = ab[0] + delta[6];
+        ab_new[1] = ab[1] + delta[7];
+        eval_element(A, l, b, T_new, ab_new, 1, rows, S_new);
+        const double cost_n = cost_of(S_new, ab_new, A->w_affine);
+        const int accept = cost_n <= cost && S_new[45] > 0.0 && isfinite(cost_n);
+        const double rel_dec = (cost - cost_n) / (cost > 1e-30 ? cost : 1e-30);
+        *iters += 1;
+        double nrm = 0.0;
+        for (int k = 0; k < 8; ++k)
+            nrm += delta[k] * delta[k];
+        const int step_small = sqrt(nrm) < A->step_tol;
+        if (accept) {
+            memcpy(T, T_new, sizeof T_new);
+            ab[0] = ab_new[0];
+            ab[1] = ab_new[1];
+            cost = cost_n;
+            memcpy(S, S_new, sizeof S_new);
+        }
+        int done;
+        if (A->lm) {
+            lam = accept ? lam * 0.5 : lam * 4.0;
+            done = step_small || (accept && rel_dec < A->rel_cost_tol) || lam > 1e8;
+        } else {
+            done = step_small || !accept || rel_dec < A->rel_cost_tol;
+        }
+        if (done)
+            break;
+        if (accept)
+            system_of(S, ab, A->delta, A->w_affine, Hm, g);
+    }
+    return cost;
+}
+
+/* track()'s alignment of element b: the C starts on the coarsest n_multi levels, the start of lowest cost there
+   (np.argmin: the first minimum, a NaN wins) on the finer levels; then the cost of the chosen start at level 0. */
+static void align_element(align_args *A, int b, double *rows)
+{
+    const int B = A->B, C = A->C, L = A->L;
+    const int n_multi = C > 1 ? A->n_multi : 0;
+    double T[16], ab[2], S[48];
+    int64_t iters = 0;
+    int sel = 0;
+    if (n_multi > 0) {
+        double best = 0.0;
+        int have = 0;
+        for (int c = 0; c < C; ++c) {
+            double Tc[16], abc[2], cost = INFINITY;
+            memcpy(Tc, A->T0 + 16 * ((size_t)c * B + b), sizeof Tc);
+            memcpy(abc, A->ab0 + 2 * ((size_t)c * B + b), sizeof abc);
+            const int act = A->active[(size_t)c * B + b];
+            for (int k = 0; k < n_multi && k < L; ++k)
+                cost = align_element_level(A, L - 1 - k, b, act, Tc, abc, S, rows, &iters);
+            if (!act)
+                cost = INFINITY;
+            const int better = !have || (!isnan(best) && (isnan(cost) || cost < best));
+            if (better) {
+                best = cost;
+                sel = c;
+                have = 1;
+                memcpy(T, Tc, sizeof T);
+                memcpy(ab, abc, sizeof ab);
+            }
+        }
+    } else {
+        memcpy(T, A->T0 + 16 * (size_t)b, sizeof T);
+        memcpy(ab, A->ab0 + 2 * (size_t)b, sizeof ab);
+    }
+    const int act = A->active[(size_t)sel * B + b];
+    double cost = INFINITY;
+    int ran0 = 0;
+    for (int l = L - 1 - n_multi; l >= 0; --l) {
+        cost = align_element_level(A, l, b, act, T, ab, S, rows, &iters);
+        ran0 = l == 0;
+    }
+    /* the final cost as track() reports it: at the float32 pose and a, b (the kernel rounds T and ab to float, so
+       S, the sums of the last accepted step at level 0, is already at that pose) */
+    const double abf[2] = {(double)(float)ab[0], (double)(float)ab[1]};
+    if (!ran0) /* level 0 was a multistart level: S holds the last start's sums, not the chosen one's */
+        eval_element(A, 0, b, T, ab, 0, rows, S);
+    (void)cost;
+    double *st = A->stats + 4 * (size_t)b;
+    st[0] = cost_of(S, abf, A->w_affine);
+    st[1] = S[45];
+    st[2] = S[47] / (S[45] > 1.0 ? S[45] : 1.0);
+    const double *T0 = A->T0 + 16 * ((size_t)sel * B + b), *ab0 = A->ab0 + 2 * ((size_t)sel * B + b);
+    double S0[48];
+    eval_element(A, 0, b, T0, ab0, 0, rows, S0);
+    st[3] = cost_of(S0, ab0, A->w_affine);
+    memcpy(A->T_out + 16 * (size_t)b, T, sizeof T);
+    memcpy(A->ab_out + 2 * (size_t)b, ab, sizeof ab);
+    A->iters_out[b] = iters;
+    A->sel_out[b] = sel;
+}
+
+static void *align_thread(void *p)
+{
+    align_args *A = (align_args *)p;
+    int Hmax = 1;
+    for (int l = 0; l < A->L; ++l)
+        Hmax = A->dims[2 * l] > Hmax ? A->dims[2 * l] : Hmax;
+    double *rows = (double *)malloc(sizeof(double) * 48 * (size_t)Hmax);
+    if (!rows) {
+        __atomic_store_n(&A->failed, 1, __ATOMIC_RELAXED);
+        return NULL;
+    }
+    for (;;) {
+        const int b = __atomic_fetch_add(&A->next, 1, __ATOMIC_RELAXED);
+        if (b >= A->B)
+            break;
+        align_element(A, b, rows);
+    }
+    free(rows);
+    return NULL;
+}
+
+/* Returns 0, or -1 when no thread could allocate its row buffer (one that cannot leaves its elements to the others). params: min_z, delta, w_affine, lambda0, step_tol, rel_cost_tol. */
+int fe_align(int B, int C, int L, int n_multi, int lm, const int *dims, const uintptr_t *ptrs, const double *cams,
+             const int *n_iter, const double *T0, const double *ab0, const unsigned char *active,
+             const double *params, int nthreads, double *T_out, double *ab_out, double *stats, int64_t *iters_out,
+             int *sel_out)
+{
+    align_args A = {B, C, L, n_multi, lm, dims, ptrs, cams, n_iter, T0, ab0, active, params[0], params[1],
+                    params[2], params[3], params[4], params[5], T_out, ab_out, stats, iters_out, sel_out, 0, 0};
+    for (size_t k = 0; k < (size_t)16 * B; ++k)
+        T_out[k] = NAN;
+    for (size_t k = 0; k < (size_t)2 * B; ++k)
+        ab_out[k] = NAN;
+    for (size_t k = 0; k < (size_t)4 * B; ++k)
+        stats[k] = NAN;
+    if (nthreads < 1)
+        nthreads = 1;
+    if (nthreads > B)
+        nthreads = B > 0 ? B : 1;
+    if (nthreads > 64)
+        nthreads = 64;
+    pthread_t tid[64];
+    int started[64] = {0};
+    for (int t = 1; t < nthreads; ++t)
+        started[t] = pthread_create(&tid[t], NULL, align_thread, &A) == 0;
+    align_thread(&A);
+    for (int t = 1; t < nthreads; ++t)
+        if (started[t])
+            pthread_join(tid[t], NULL);
+    return A.next < B ? -1 : 0; /* no thread had a buffer */
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   All pyramid levels of the alignment in one call (tracking.py: _build_levels, valid_inverse_depth, the weight
+   clean-up in track, _median_depth and the frame's intensity std), elements shared out over the threads.
+   Level 0: ok = mu finite and > 0, mu_0 = ok ? mu : 0, W_0 = W finite ? max(W, 0) : 0; then fe_level_data per
+   level and fe_level_down between levels. ptrs (L, 9) per level: I_f, I_kf, mu, W, ok (the level's inputs; at
+   level 0 I_f, I_kf are the caller's images and mu, W, ok are filled here), X, I_stack, W_out, ok_out.
+   stats (B, 3): pixels with ok_out at level 0, the lower median of their depth 1/mu (NaN where none), and the
+   std (n - 1) of I_f. */
+
+/* The k-th smallest (0-based) of n positive floats by a radix select on their bit patterns (which sort like the
+   values for positive floats): three histogram passes of 12, 12 and 8 bits, no data-dependent branches. */
+static float kth_smallest_positive(const float *a, int n, int k, unsigned *hist)
+{
+    uint32_t prefix = 0, mask = 0;
+    const int shifts[3] = {20, 8, 0}, widths[3] = {12, 12, 8};
+    for (int pass = 0; pass < 3; ++pass) {
+        const int sh = shifts[pass], nb = 1 << widths[pass];
+        memset(hist, 0, sizeof(unsigned) * (size_t)nb);
+        for (int i = 0; i < n; ++i) {
+            uint32_t u;
+            memcpy(&u, a + i, 4);
+            if ((u & mask) == prefix)
+                ++hist[(u >> sh) & (uint32_t)(nb - 1)];
+        }
+        int bin = 0;
+        while (bin < nb - 1 && (unsigned)k >= hist[bin])
+            k -= (int)hist[bin++];
+        prefix |= (uint32_t)bin << sh;
+        mask |= (uint32_t)(nb - 1) << sh;
+    }
+    float v;
+    memcpy(&v, &prefix, 4);
+    return v;
+}
+
+typedef struct {
+    int B, H, W, L;
+    const uintptr_t *ptrs;
+    const double *cams;
+    const float *mu, *Wt;
+    double *stats;
+    int next;
+} pyramid_args;
+
+static void pyramid_element(const pyramid_args *A, int b, float *scratch, unsigned *hist)
+{
+    int H = A->H, W = A->W;
+    const size_t N0 = (size_t)H * W;
+    {
+        const uintptr_t *p = A->ptrs;
+        const float *m = A->mu + N0 * b, *w = A->Wt + N0 * b;
+        float *mu0 = (float *)p[2] + N0 * b, *w0 = (float *)p[3] + N0 * b, *ok0 = (float *)p[4] + N0 * b;
+#pragma GCC ivdep
+        for (size_t k = 0; k < N0; ++k) {
+            const int ok = (m[k] - m[k] == 0.f) & (m[k] > 0.f);
+            mu0[k] = ok ? m[k] : 0.f;
+            ok0[k] = (float)ok;
+            w0[k] = (w[k] - w[k] == 0.f) & (w[k] > 0.f) ? w[k] : 0.f;
+        }
+    }
+    for (int l = 0; l < A->L; ++l) {
+        const uintptr_t *p = A->ptrs + 9 * l;
+        const size_t N = (size_t)H * W;
+        const float *If = (const float *)p[0] + N * b, *Ikf = (const float *)p[1] + N * b;
+        const float *mu = (const float *)p[2] + N * b, *w = (const float *)p[3] + N * b;
+        const float *ok = (const float *)p[4] + N * b;
+        fe_level_data(1, H, W, If, mu, ok, w, A->cams + ((size_t)l * A->B + b) * 5, (float *)p[5] + 3 * N * b,
+                      (float *)p[6] + 3 * N * b, (float *)p[7] + N * b, (float *)p[8] + N * b);
+        if (l + 1 < A->L) {
+            const uintptr_t *q = p + 9;
+            const size_t n = (size_t)(H / 2) * (W / 2);
+            fe_level_down(1, H, W, If, Ikf, mu, w, ok, (float *)q[0] + n * b, (float *)q[1] + n * b,
+                          (float *)q[2] + n * b, (float *)q[3] + n * b, (float *)q[4] + n * b);
+        }
+        H /= 2;
+        W /= 2;
+    }
+    const uintptr_t *p = A->ptrs;
+    const float *ok_out = (const float *)p[8] + N0 * b, *mu0 = (const float *)p[2] + N0 * b;
+    const float *If = (const float *)p[0] + N0 * b;
+    int n = 0;
+    for (size_t k = 0; k < N0; ++k)
+        if (ok_out[k] != 0.f)
+            scratch[n++] = 1.f / mu0[k];
+    double *st = A->stats + 3 * (size_t)b;
+    st[0] = n;
+    st[1] = n > 0 ? kth_smallest_positive(scratch, n, (n - 1) / 2, hist) : NAN;
+    double sum[8] = {0}, sq[8] = {0}; /* independent partial sums (vectorised), then in order */
+    size_t k = 0;
+    for (; k + 8 <= N0; k += 8)
+        for (int l = 0; l < 8; ++l) {
+            sum[l] += If[k + l];
+            sq[l] += (double)If[k + l] * If[k + l];
+        }
+    for (; k < N0; ++k) {
+        sum[0] += If[k];
+        sq[0] += (double)If[k] * If[k];
+    }
+    double s1 = 0.0, s2 = 0.0;
+    for (int l = 0; l < 8; ++l) {
+        s1 += sum[l];
+        s2 += sq[l];
+    }
+    const double var = (s2 - s1 * s1 / (double)N0) / (double)(N0 - 1);
+    st[2] = N0 > 1 ? sqrt(var > 0.0 ? var : 0.0) : NAN;
+}
+
+static void *pyramid_thread(void *v)
+{
+    pyramid_args *A = (pyramid_args *)v;
+    float *scratch = (float *)malloc(sizeof(float) * (size_t)A->H * A->W);
+    unsigned *hist = (unsigned *)malloc(sizeof(unsigned) * 4096);
+    if (!scratch || !hist) {
+        free(scratch);
+        free(hist);
+        return NULL;
+    }
+    for (;;) {
+        const int b = __atomic_fetch_add(&A->next, 1, __ATOMIC_RELAXED);
+        if (b >= A->B)
+            break;
+        pyramid_element(A, b, scratch, hist);
+    }
+    free(scratch);
+    free(hist);
+    return NULL;
+}
+
+/* Returns 0, or -1 when no thread could allocate its scratch buffer. */
+int fe_pyramid(int B, int H, int W, int L, const uintptr_t *ptrs, const double *cams, const float *mu,
+               const float *Wt, int nthreads, double *stats)
+{
+    pyramid_args A = {B, H, W, L, ptrs, cams, mu, Wt, stats, 0};
+    if (nthreads < 1)
+        nthreads = 1;
+    if (nthreads > B)
+        nthreads = B > 0 ? B : 1;
+    if (nthreads > 64)
+        nthreads = 64;
+    pthread_t tid[64];
+    int started[64] = {0};
+    for (int t = 1; t < nthreads; ++t)
+        started[t] = pthread_create(&tid[t], NULL, pyramid_thread, &A) == 0;
+    pyramid_thread(&A);
+    for (int t = 1; t < nthreads; ++t)
+        if (started[t])
+            pthread_join(tid[t], NULL);
+    return A.next < B ? -1 : 0;
 }
