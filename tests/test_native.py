@@ -276,3 +276,34 @@ def test_a_new_build_replaces_older_ones(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
     assert out.strip() == "True"
     assert not stale.exists() and len(list(stale.parent.glob("fe_kernels_*.so"))) == 1
+
+
+@pytest.mark.parametrize("penalty,with_failed", [(False, False), (True, True), (True, False)])
+def test_posterior_matches_torch(penalty, with_failed):
+    """fe_posterior against update_posterior's torch path, on states and measurements that cover the mixture's
+    range: inliers near μ, outliers far in the Gaussian's tail (C1 underflows), vague and sharp priors, and
+    measurements that do not count (NaN x, τ² <= 0, has False)."""
+    from frontend_eval.frontend.depth_filter import update_posterior
+    from frontend_eval.frontend.keyframe_prior import DepthState
+
+    g = torch.Generator().manual_seed(3)
+    shape = (2, 40, 50)
+    mu = 0.05 + torch.rand(shape, generator=g)
+    sigma2 = (mu * (0.01 + 0.3 * torch.rand(shape, generator=g))) ** 2
+    a = 0.2 + 20 * torch.rand(shape, generator=g)
+    b = 0.2 + 20 * torch.rand(shape, generator=g)
+    far = torch.rand(shape, generator=g) < 0.3
+    x = torch.where(far, mu + 1.5 * torch.rand(shape, generator=g), mu * (1 + 0.05 * torch.randn(shape, generator=g)))
+    tau2 = (mu * 0.02 * (0.1 + torch.rand(shape, generator=g))) ** 2
+    x[0, 0, :5] = float("nan")
+    tau2[0, 1, :5] = 0.0
+    has = torch.rand(shape, generator=g) < 0.8
+    failed = (torch.rand(shape, generator=g) < 0.5) if with_failed else None
+    state = DepthState(mu, sigma2, a, b)
+    kw = dict(z_range=2.0, failed_match=failed, svo_failed_match_penalty=penalty, min_sigma2=1e-12)
+    nat = update_posterior(state, x, tau2, has, **kw)
+    with native.disabled():
+        ref = update_posterior(state, x, tau2, has, **kw)
+    for name in ("mu", "sigma2", "alpha", "beta"):
+        torch.testing.assert_close(getattr(nat, name), getattr(ref, name), rtol=2e-5, atol=1e-7, msg=name)
+    assert (ref.alpha < a - 0.5).any() and (ref.alpha > a + 0.5).any()  # both kinds of measurement occurred

@@ -107,6 +107,12 @@ def update_posterior(
             raise ValueError(f"update_posterior: {name} has shape {tuple(t.shape)}, expected {tuple(shape)}")
     x = x.to(state.mu.dtype)
     tau2 = tau2.to(state.mu.dtype)
+    if isinstance(z_range, (int, float)) and native.usable(state.mu, state.sigma2, state.alpha, state.beta, x, tau2):
+        # the same update in one pass
+        out = native.posterior(state.mu, state.sigma2, state.alpha, state.beta, x, tau2, has_measurement.bool(),
+                               None if failed_match is None else failed_match.bool(), z_range,
+                               svo_failed_match_penalty, min_sigma2, min_ab)
+        return DepthState(*out)
     has = has_measurement.bool() & torch.isfinite(x) & torch.isfinite(tau2) & (tau2 > 0)
     # harmless stand-ins where there is no measurement (those results are discarded)
     x_s = torch.where(has, x, state.mu)

@@ -219,9 +219,20 @@ def run_snippets(
 
     dt = torch.float32
 
+    frames_read: dict = {}  # (sequence, frame index) -> gray, the frames of the previous step
+
     def gray_at(i: int) -> Tensor:
-        """Frame i of every snippet, gray, (B,H,W) on the device (read lazily: a whole sequence never sits in memory)."""
-        return torch.stack([torch.from_numpy(seqs[b].gray(int(windows[b][i]))) for b in range(B)]).to(device, dt)
+        """Frame i of every snippet, gray, (B,H,W) on the device. Read lazily (a whole sequence never sits in
+        memory); a frame read at the previous step is reused: overlapping snippets (stride 1) need frame j at
+        step i in one snippet and at step i + 1 in the one that starts a frame earlier."""
+        nonlocal frames_read
+        now: dict = {}
+        for b in range(B):
+            key = (id(seqs[b]), int(windows[b][i]))
+            if key not in now:
+                now[key] = frames_read[key] if key in frames_read else seqs[b].gray(key[1])
+        frames_read = now
+        return torch.stack([torch.from_numpy(now[(id(seqs[b]), int(windows[b][i]))]) for b in range(B)]).to(device, dt)
 
     K = torch.stack([torch.as_tensor(seqs[b].K, dtype=dt) for b in range(B)]).to(device)
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["align", "available", "depth_search", "disabled", "lib", "pyramid", "status", "tau2", "threads",
+__all__ = ["align", "available", "depth_search", "disabled", "lib", "posterior", "pyramid", "status", "tau2", "threads",
            "track_level", "usable"]
 
 _SOURCE = Path(__file__).with_name("kernels.c")
@@ -99,6 +99,9 @@ def _declare(lib) -> None:
     lib.fe_tau2.argtypes = [c_int, c_int, c_int, p, p, p, p, c_double, c_double, c_double, p]
     lib.fe_align.restype = c_int
     lib.fe_align.argtypes = [c_int, c_int, c_int, c_int, c_int, p, p, p, p, p, p, p, p, c_int, p, p, p, p, p]
+    lib.fe_posterior.restype = c_int
+    lib.fe_posterior.argtypes = [ctypes.c_size_t, p, p, p, p, p, p, p, p, c_double, c_int, c_double, c_double, c_int,
+                                 p, p, p, p]
     lib.fe_pyramid.restype = c_int
     lib.fe_pyramid.argtypes = [c_int, c_int, c_int, c_int, p, p, p, p, c_int, p]
     lib.fe_track_level.restype = c_int
@@ -257,6 +260,20 @@ def depth_search(A, s_a9, inv_sd_a, I_f, lo, span, P, kt, n_samples: int, zero_m
     if rc != 0:
         raise MemoryError("fe_depth_search: could not allocate its per-thread buffers")
     return best, best_k.long(), worst
+
+
+def posterior(mu, sigma2, alpha, beta, x, tau2, has, failed, z_range: float, penalty: bool, min_sigma2: float,
+              min_ab: float, min_pixels_per_thread: int = 65536):
+    """The masked Gaussian×Beta posterior update in one pass (kernels.c, fe_posterior): state, x, τ² (B,H,W)
+    float32 CPU tensors, has and failed (or None) bool -> (μ', σ'², α', β') tensors (depth_filter.update_posterior)."""
+    ins = [_f32(t) for t in (mu, sigma2, alpha, beta, x, tau2)]
+    masks = [None if m is None else m.to(torch.uint8).contiguous() for m in (has, failed)]
+    outs = [torch.empty_like(ins[0]) for _ in range(4)]
+    n = ins[0].numel()
+    n_threads = max(1, min(threads(), n // max(min_pixels_per_thread, 1)))
+    lib().fe_posterior(n, *(_ptr(t) for t in ins), *(None if m is None else _ptr(m) for m in masks), float(z_range),
+                       int(bool(penalty)), float(min_sigma2), float(min_ab), n_threads, *(_ptr(t) for t in outs))
+    return tuple(outs)
 
 
 def tau2(lo, hi, P, kt, tau_lambda_px: float, min_parallax_px: float, tau2_max: float):

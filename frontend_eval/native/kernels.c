@@ -1050,3 +1050,93 @@ int fe_pyramid(int B, int H, int W, int L, const uintptr_t *ptrs, const double *
             pthread_join(tid[t], NULL);
     return A.next < B ? -1 : 0;
 }
+
+/* ---------------------------------------------------------------------------------------------------------------
+   Posterior update (depth_filter.py: update_posterior with vogiatzis_update, scalar z_range), one pass per pixel.
+   has = has_in & x, tau2 finite & tau2 > 0; where has, the Gaussian x Beta update of the module docstring there,
+   else the state unchanged; then with penalty, beta += 1 where (failed ? failed : 1) and not has.
+   C1, C2 are the same sigmoids of d = log C1 - log C2 = log(a / b) + log N(x; mu, sigma2 + tau2) + log z_range
+   (log(a + b) cancels), evaluated from one exp of -|d|. Clamps keep NaN (as torch.clamp_min does). */
+
+#define CLAMP_MIN(v, lo) ((v) < (lo) ? (lo) : (v))
+
+typedef struct {
+    size_t n;
+    const float *mu, *s2, *a, *b, *x, *tau2;
+    const unsigned char *has, *failed;
+    float log_zr, min_s2, min_ab;
+    int penalty;
+    float *mu_o, *s2_o, *a_o, *b_o;
+    size_t p0, p1;
+} posterior_job;
+
+static void posterior_range(const posterior_job *J)
+{
+    const float half_log_2pi = 0.91893853320467274178f, tiny = 1.17549435e-38f;
+    for (size_t p = J->p0; p < J->p1; ++p) {
+        const float mu = J->mu[p], s2 = J->s2[p], a = J->a[p], b = J->b[p], x = J->x[p], t2 = J->tau2[p];
+        const int has = J->has[p] && isfinite(x) && isfinite(t2) && t2 > 0.f;
+        float mu_n = mu, s2_n = s2, a_n = a, b_n = b;
+        if (has) {
+            const float s2g = 1.f / (1.f / s2 + 1.f / t2);
+            const float m = s2g * (mu / s2 + x / t2);
+            const float A = a + b, var_pred = s2 + t2, dx = x - mu;
+            const float d = logf(a / b) - half_log_2pi - 0.5f * logf(var_pred) - 0.5f * dx * dx / var_pred + J->log_zr;
+            const float e = expf(-fabsf(d)); /* in (0, 1] */
+            const float big = 1.f / (1.f + e), small = e / (1.f + e);
+            const float c1 = d >= 0.f ? big : small, c2 = d >= 0.f ? small : big;
+            const float f = (c1 * (a + 1.f) + c2 * a) / (A + 1.f);
+            const float denom = (A + 1.f) * (A + 1.f) * (A + 2.f);
+            const float v = c1 * (a + 1.f) * b / denom + c2 * a * (b + 1.f) / denom + c1 * c2 / ((A + 1.f) * (A + 1.f));
+            mu_n = c1 * m + c2 * mu;
+            const float s2v = c1 * (s2g + (m - mu_n) * (m - mu_n)) + c2 * (s2 + (mu - mu_n) * (mu - mu_n));
+            s2_n = CLAMP_MIN(s2v, J->min_s2);
+            const float nn = f * (1.f - f) / CLAMP_MIN(v, tiny) - 1.f;
+            const float n = CLAMP_MIN(nn, J->min_ab);
+            a_n = CLAMP_MIN(f * n, J->min_ab);
+            b_n = CLAMP_MIN((1.f - f) * n, J->min_ab);
+        }
+        if (J->penalty && !has && (!J->failed || J->failed[p]))
+            b_n += 1.f;
+        J->mu_o[p] = mu_n;
+        J->s2_o[p] = s2_n;
+        J->a_o[p] = a_n;
+        J->b_o[p] = b_n;
+    }
+}
+
+static void *posterior_thread(void *v)
+{
+    posterior_range((const posterior_job *)v);
+    return NULL;
+}
+
+/* All arrays of n pixels; failed may be NULL (every pixel without a measurement is penalised). Returns 0. */
+int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, const float *b, const float *x,
+                 const float *tau2, const unsigned char *has, const unsigned char *failed, double z_range,
+                 int penalty, double min_sigma2, double min_ab, int nthreads, float *mu_o, float *s2_o, float *a_o,
+                 float *b_o)
+{
+    if (nthreads < 1)
+        nthreads = 1;
+    if (nthreads > 64)
+        nthreads = 64;
+    posterior_job jobs[64];
+    pthread_t tid[64];
+    int started[64] = {0};
+    for (int t = 0; t < nthreads; ++t) {
+        posterior_job j = {n, mu, s2, a, b, x, tau2, has, failed, logf((float)z_range), (float)min_sigma2,
+                           (float)min_ab, penalty, mu_o, s2_o, a_o, b_o, n * t / nthreads, n * (t + 1) / nthreads};
+        jobs[t] = j;
+    }
+    for (int t = 1; t < nthreads; ++t)
+        started[t] = pthread_create(&tid[t], NULL, posterior_thread, &jobs[t]) == 0;
+    posterior_range(&jobs[0]);
+    for (int t = 1; t < nthreads; ++t) {
+        if (started[t])
+            pthread_join(tid[t], NULL);
+        else
+            posterior_range(&jobs[t]);
+    }
+    return 0;
+}
