@@ -254,17 +254,22 @@ def test_tau2_matches_torch(pair):
 
 def test_depth_search_threads_give_the_same_result(pair):
     """Split over elements (B >= threads) or over candidates (a single stream): bit-identical to one thread."""
+    from frontend_eval.frontend.depth_search import _grid_normaliser, _ray_maps
+
     I_f, I_kf, mu, _, K, T = pair
     mu = torch.nan_to_num(mu, nan=0.1)
-    lo, span = 0.8 * mu, 0.4 * mu
-    P, kt = G.projected_rays(T, K, *mu.shape[1:], torch.tensor([[2 / 415, 0, -1], [0, 2 / 127, -1], [0, 0, 1.0]]))
-    inner = torch.rand(2, mu.shape[1] - 2, mu.shape[2] - 2, generator=torch.Generator().manual_seed(0))
+    H, W = mu.shape[1:]
+    Mg, ktg = _ray_maps(T, K, _grid_normaliser(H, W))
+    Mp, ktp = _ray_maps(T, K)
+    ab = np.array([[1.02, 0.01], [0.98, -0.02]])
     for B in (1, 2):
-        args = (I_kf[:B], inner[:B], inner[:B] + 1, I_f[:B], lo[:B], span[:B], P[:B], kt[:B], 8, True, 1e-8, 9 - 1e-4)
+        args = (I_kf[:B], I_f[:B], mu[:B], 0.2 * mu[:B], ab[:B], Mg[:B], ktg[:B], Mp[:B], ktp[:B], 8, True, True,
+                1e-3, 2.0, 0.5, 0.01, 9e-8, 9 - 1e-4, 1.0, 1e-6, 1e8)
         one = native.depth_search(*args, min_pixels_per_thread=10**12)
         two = native.depth_search(*args, min_pixels_per_thread=1)
-        for a, b in zip(one, two):
-            assert torch.equal(a, b)
+        assert one[1].sum() > 1000  # measurements were made
+        for x, y in zip(one, two):
+            assert torch.equal(x.nan_to_num(-7.0), y.nan_to_num(-7.0))
 
 
 def test_a_new_build_replaces_older_ones(tmp_path):

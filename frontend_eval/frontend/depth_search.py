@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -212,6 +213,20 @@ def _full(interior: Tensor, fill) -> Tensor:
     return out
 
 
+def _grid_normaliser(H: int, W: int) -> np.ndarray:
+    """The map M from pixels (u, v, 1) to grid_sample coordinates (align_corners=True): (3,3) float64."""
+    sx, sy = 2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)
+    return np.array([[sx, 0.0, -1.0], [0.0, sy, -1.0], [0.0, 0.0, 1.0]])
+
+
+def _ray_maps(T: Tensor, K: Tensor, M: np.ndarray | None = None):
+    """geometry.projected_rays as matrices: q(ρ) = (M K R K⁻¹)(u, v, 1) + ρ M K t (M the identity if None):
+    T (B,4,4), K (B,3,3) -> ((B,3,3), (B,3)) float64 numpy."""
+    Tn, Kn = T.detach().double().cpu().numpy(), K.detach().double().cpu().numpy()
+    MK = Kn if M is None else M @ Kn
+    return MK @ Tn[:, :3, :3] @ np.linalg.inv(Kn), (MK @ Tn[:, :3, 3:])[..., 0]
+
+
 def _candidate_loop(I_kf_aff, inv_sd_a, s_a9, I_f, lo, span, P, kt, n_samples: int, var_floor: float,
                     full_support: float, want_worst: bool):
     """The candidates of the per-pixel search in torch (s_a9 None: NCC without mean subtraction): -> (best score,
@@ -306,6 +321,17 @@ def discrete_depth_search(
     B, H, W = mu.shape
     if H < 3 or W < 3:
         raise ValueError(f"discrete_depth_search: images of {H}x{W} have no interior pixel")
+    var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
+    full_support = _N_PATCH - 1e-4  # all nine samples with their whole 2x2 support inside I_f
+    if native.usable(I_kf, I_f, mu, sigma):  # everything below in one pass per element
+        ab = np.stack([np.broadcast_to(np.asarray(torch.as_tensor(x, dtype=torch.float64).cpu()), (B,))
+                       for x in (a, b)], 1)
+        Mg, ktg = _ray_maps(T, Km, _grid_normaliser(H, W))
+        Mp, ktp = _ray_maps(T, Km)
+        out = native.depth_search(I_kf, I_f, mu, sigma, ab, Mg, ktg, Mp, ktp, n_samples, zero_mean,
+                                  require_full_range, min_inv_depth, n_sigma, ncc_threshold, min_patch_std, var_floor,
+                                  full_support, tau_lambda_px, 1e-6, 1e8)
+        return DepthSearchResult(*out)
 
     # keyframe patch sums on the interior (candidate independent) and the texture test
     kf = _box3(torch.stack([I_kf_aff, I_kf_aff * I_kf_aff, I_kf, I_kf * I_kf], dim=1))
@@ -313,7 +339,6 @@ def discrete_depth_search(
     raw_mean = kf[:, 2] / _N_PATCH
     raw_var = (kf[:, 3] / _N_PATCH - raw_mean * raw_mean).clamp_min(0.0)
     textured = _full(raw_var >= min_patch_std**2, False)
-    var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
     tiny = torch.finfo(dtype).tiny
     if zero_mean:
         s_a9 = s_a / _N_PATCH
@@ -322,20 +347,13 @@ def discrete_depth_search(
         inv_sd_a = s_aa.clamp_min(tiny).rsqrt()
 
     # rays in the current camera's grid coordinates: q(ρ) = P + ρ kt, P = M R K⁻¹ (u, v, 1), kt = M t
-    sx, sy = 2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)
-    Nrm = torch.tensor([[sx, 0.0, -1.0], [0.0, sy, -1.0], [0.0, 0.0, 1.0]], dtype=dtype, device=dev)
+    Nrm = torch.from_numpy(_grid_normaliser(H, W)).to(dev, dtype)
     P, kt = geometry.projected_rays(T, Km, H, W, Nrm)
 
     lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
     span = hi - lo
-    full_support = _N_PATCH - 1e-4  # all nine samples with their whole 2x2 support inside I_f
-    if native.usable(I_kf_aff, I_f, lo, span, P):
-        s_a9_in = s_a9 if zero_mean else torch.zeros_like(inv_sd_a)
-        best_int, idx, worst = native.depth_search(I_kf_aff, s_a9_in, inv_sd_a, I_f, lo, span, P, kt, n_samples,
-                                                   zero_mean, var_floor, full_support)
-    else:
-        best_int, idx, worst = _candidate_loop(I_kf_aff, inv_sd_a, s_a9 if zero_mean else None, I_f, lo, span, P, kt,
-                                               n_samples, var_floor, full_support, require_full_range)
+    best_int, idx, worst = _candidate_loop(I_kf_aff, inv_sd_a, s_a9 if zero_mean else None, I_f, lo, span, P, kt,
+                                           n_samples, var_floor, full_support, require_full_range)
     any_valid_int = best_int > -1.0 - 1e-3
     all_valid = None
     if require_full_range:

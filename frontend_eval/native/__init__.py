@@ -93,8 +93,8 @@ def _build(cc: str) -> Path:
 def _declare(lib) -> None:
     c_int, c_double, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
     lib.fe_depth_search.restype = c_int
-    lib.fe_depth_search.argtypes = [c_int, c_int, c_int, c_int, p, p, p, p, p, p, p, p, c_int, c_double, c_double,
-                                    c_int, p, p, p]
+    lib.fe_depth_search.argtypes = [c_int, c_int, c_int, c_int, p, p, p, p, p, p, p, p, p, c_int, c_int, p, c_int,
+                                    p, p, p, p, p]
     lib.fe_tau2.restype = c_int
     lib.fe_tau2.argtypes = [c_int, c_int, c_int, p, p, p, p, c_double, c_double, c_double, p]
     lib.fe_align.restype = c_int
@@ -243,23 +243,29 @@ def align(levels, T0: np.ndarray, ab0: np.ndarray, active: np.ndarray, n_iter, n
     return T, ab, stats, iters, sel.astype(np.int64)
 
 
-def depth_search(A, s_a9, inv_sd_a, I_f, lo, span, P, kt, n_samples: int, zero_mean: bool, var_floor: float,
-                 full_support: float, min_pixels_per_thread: int = 32768):
-    """The candidate loop of the per-pixel depth search in one fused pass (see kernels.c, fe_depth_search):
-    A = a·I_kf + b, I_f, lo, span (B,H,W); s_a9, inv_sd_a (B,H−2,W−2); P (B,3,H,W), kt (B,3) float32 CPU tensors
-    -> (best score, its candidate index int64, lowest score), each (B,H−2,W−2) tensors."""
+def depth_search(I_kf, I_f, mu, sigma, ab: np.ndarray, Mg: np.ndarray, ktg: np.ndarray, Mp: np.ndarray,
+                 ktp: np.ndarray, n_samples: int, zero_mean: bool, require_full_range: bool, min_inv_depth: float,
+                 n_sigma: float, ncc_threshold: float, min_patch_std: float, var_floor: float, full_support: float,
+                 tau_lambda_px: float, min_parallax_px: float, tau2_max: float, min_pixels_per_thread: int = 32768):
+    """The whole per-pixel depth search in one call (kernels.c, fe_depth_search): I_kf, I_f, μ, σ (B,H,W) float32
+    CPU tensors; ab (B,2) affine a, b; Mg, ktg: the rays q(ρ) = Mg (u, v, 1) + ρ ktg in the current camera's
+    grid_sample coordinates, Mp, ktp the same in pixels ((B,3,3), (B,3) float64 numpy)
+    -> (measurement, has (bool), best NCC, τ², failed_match (bool)), each (B,H,W)."""
     L = lib()
-    B, H, W = A.shape
-    ins = [_f32(t) for t in (A, s_a9, inv_sd_a, I_f, lo, span, P, kt.reshape(B, 3))]
-    best = torch.empty(B, H - 2, W - 2, dtype=torch.float32)
-    worst = torch.empty_like(best)
-    best_k = torch.empty(B, H - 2, W - 2, dtype=torch.int32)
+    B, H, W = mu.shape
+    ins = [_f32(t) for t in (I_kf, I_f, mu, sigma)]
+    mats = [np.ascontiguousarray(m, dtype=np.float64) for m in (ab, Mg, ktg, Mp, ktp)]
+    prm = np.array([min_inv_depth, n_sigma, ncc_threshold, min_patch_std**2, var_floor, full_support,
+                    tau_lambda_px**2, min_parallax_px, tau2_max], dtype=np.float64)
+    meas, ncc, tau2 = (torch.empty(B, H, W) for _ in range(3))
+    has, failed = torch.empty(B, H, W, dtype=torch.uint8), torch.empty(B, H, W, dtype=torch.uint8)
     n_threads = max(1, min(threads(), (B * H * W * n_samples // 8) // max(min_pixels_per_thread, 1)))
-    rc = L.fe_depth_search(B, H, W, int(n_samples), *(_ptr(t) for t in ins), int(bool(zero_mean)), float(var_floor),
-                      float(full_support), n_threads, _ptr(best), _ptr(worst), _ptr(best_k))
+    rc = L.fe_depth_search(B, H, W, int(n_samples), *(_ptr(t) for t in ins), *(_ptr(m) for m in mats),
+                           int(bool(zero_mean)), int(bool(require_full_range)), _ptr(prm), n_threads, _ptr(meas),
+                           _ptr(has), _ptr(ncc), _ptr(tau2), _ptr(failed))
     if rc != 0:
-        raise MemoryError("fe_depth_search: could not allocate its per-thread buffers")
-    return best, best_k.long(), worst
+        raise MemoryError("fe_depth_search: could not allocate its buffers")
+    return meas, has.bool(), ncc, tau2, failed.bool()
 
 
 def posterior(mu, sigma2, alpha, beta, x, tau2, has, failed, z_range: float, penalty: bool, min_sigma2: float,

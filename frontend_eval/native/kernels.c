@@ -253,25 +253,55 @@ int fe_track_level(int B, int H, int W, const float *X, const float *I_kf, const
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   Discrete depth search, patch_depth = "per_pixel" (depth_search.py: discrete_depth_search, the candidate loop).
+   Discrete depth search, patch_depth = "per_pixel" (depth_search.py: discrete_depth_search), all of it per element:
+   the keyframe patch statistics and texture test, the search range, the candidate loop, the winner and its tests,
+   and tau^2 of one pixel of epipolar error (depth_filter.py: tau2_one_pixel).
+
+   Keyframe side, on the interior pixels: A = a I_kf + b; 3x3 box sums (as depth_search._box3: the three columns
+   added left to right, then the three rows top to bottom) of A, A^2, I_kf, I_kf^2; textured where the patch's
+   variance of I_kf is at least min_patch_std^2; s_a9 = s_a / 9 and inv_sd_a = 1 / sqrt(max(s_aa - s_a s_a9,
+   var_floor)) (zero_mean), else s_a9 = 0 and inv_sd_a = 1 / sqrt(max(s_aa, tiny)).
+   Search range lo = max(mu - n_sigma sigma, min_inv_depth), hi = max(mu + n_sigma sigma, lo), span = hi - lo.
 
    Candidate k of pixel p puts it at inverse depth rho = lo + span k/(n-1); its ray in the current camera's
-   grid_sample coordinates is q = P + rho kt, g = clamp(q_xy / max(q_z, tiny), -2, 2), pixel (g + 1)/2 (size - 1).
-   I_f and a ones image are sampled bilinearly there with zero padding (w and the support s). Over the 3x3 patch of
-   every interior pixel: s_b = sum w, s_1 = sum s, s_bb = sum w^2, s_ab = sum w A (A = a I_kf + b at the same
-   pixel); NCC = (s_ab - s_a9 s_b) / sqrt(max(s_bb - s_b^2/9, var_floor)) * inv_sd_a (zero_mean), else
+   grid_sample coordinates is q = P + rho kt (P = Mg (u, v, 1)), g = clamp(q_xy / max(q_z, tiny), -2, 2), pixel
+   (g + 1)/2 (size - 1). I_f and a ones image are sampled bilinearly there with zero padding (w and the support s).
+   Over the 3x3 patch of every interior pixel: s_b = sum w, s_1 = sum s, s_bb = sum w^2, s_ab = sum w A;
+   NCC = (s_ab - s_a9 s_b) / sqrt(max(s_bb - s_b^2/9, var_floor)) * inv_sd_a (zero_mean), else
    s_ab / sqrt(max(s_bb, tiny)) * inv_sd_a; plus min(s_1 - full_support, 0) 1e12 (candidates whose patch leaves
-   I_f sink below any NCC). Out, per interior pixel: the best score (first maximum), its k, and the lowest score. */
+   I_f sink below any NCC). The best score (first maximum) wins; any candidate counts as valid when its score is
+   above -1 - 1e-3.
+
+   Out per pixel (the one-pixel border has no measurement): measurement (the winner's rho where has, else mu), has
+   (valid, textured, best >= ncc_threshold, and with require_full_range every candidate valid), best NCC (NaN where
+   none valid), tau^2 and failed_match (valid, textured, best below the threshold).
+   tau^2: q(rho) = Pp + rho ktp in pixels (times depth, Pp = Mp (u, v, 1)); the projections at lo and hi are
+   q_xy / q_z (q_z = 0: / 1), d_lambda their distance; where d_lambda >= min_parallax, both q_z > 0 and d_lambda
+   is finite, tau^2 = min(((hi - lo) / d_lambda)^2 tau_lambda^2, tau2_max), else tau2_max.
+
+   Threads: with at least as many elements as threads each element runs in one thread; else (a single stream) the
+   candidates of each element are split over the threads, each keeping its own best, merged in candidate order
+   (the first maximum wins, as in one pass): the numbers do not depend on the thread count. */
 
 typedef struct {
     int B, H, W, n;
-    const float *A, *s_a9, *inv_sd_a, *I_f, *lo, *span, *P, *kt;
-    int zero_mean;
-    float var_floor, full_support;
-    float *best, *worst;
-    int *best_k;
-    int el0, el1, k0, k1; /* elements [el0, el1), candidates [k0, k1) */
-} search_job;
+    const float *I_kf, *I_f, *mu, *sigma;
+    const double *ab, *Mg, *ktg, *Mp, *ktp; /* (B,2), (B,9), (B,3), (B,9), (B,3) */
+    int zero_mean, require_full_range;
+    float min_inv_depth, n_sigma, ncc_threshold, min_var, var_floor, full_support, tau_l2, min_parallax, tau2_max;
+    float *measurement, *best_ncc, *tau2;
+    unsigned char *has, *failed;
+    int next;     /* next element to claim (element threads) */
+    int nthreads; /* threads for the candidate split (a single stream) */
+} dsearch_args;
+
+typedef struct { /* one element's inputs of the candidate loop */
+    const float *A, *s_a9, *inv_sd_a, *I_f, *lo, *span, *P;
+    float k0, k1, k2;
+} cand_in;
+
+enum { PREP_FLOATS = 10 }; /* per pixel: A, lo, span, hi, P (3), s_a9, inv_sd_a, textured */
+enum { CAND_FLOATS = 6 }; /* per pixel: ix, iy, w, support, w^2, w A */
 
 __attribute__((noinline, optimize("no-tree-vectorize"))) static void sample_with_support(
     int n, const float *I, int H, int W, const float *ix, const float *iy, float *w, float *sup)
@@ -293,165 +323,331 @@ __attribute__((noinline, optimize("no-tree-vectorize"))) static void sample_with
     }
 }
 
-static void search_elements(const search_job *J)
+/* The keyframe side and the rays of element b into prep (PREP_FLOATS planes of N) and its cand_in. */
+static void dsearch_prepare(const dsearch_args *D, int b, float *prep, float *sq, cand_in *in)
 {
-    const int H = J->H, W = J->W, N = H * W, h = H - 2, wi = W - 2, n = J->n;
-    float *buf = (float *)malloc(sizeof(float) * (size_t)6 * N);
-    if (!buf)
-        return; /* outputs stay NaN (pre-filled by the caller) */
+    const int H = D->H, W = D->W, h = H - 2, wi = W - 2;
+    const size_t N = (size_t)H * W;
+    const float *Ikf = D->I_kf + N * b, *mu = D->mu + N * b, *sg = D->sigma + N * b;
+    float *A = prep, *lo = prep + N, *span = prep + 2 * N, *hip = prep + 3 * N;
+    float *P0 = prep + 4 * N, *P1 = prep + 5 * N, *P2 = prep + 6 * N;
+    float *sa9 = prep + 7 * N, *isd = sa9 + (size_t)h * wi, *tex = isd + (size_t)h * wi;
+    const int w2 = W - 2; /* horizontal 3-sums of A, A^2, I_kf, I_kf^2 per row (depth_search._box3's order) */
+    float *hA = sq, *hAA = sq + (size_t)H * w2, *hI = sq + 2 * (size_t)H * w2, *hII = sq + 3 * (size_t)H * w2;
+    const float ga = (float)D->ab[2 * b], gb = (float)D->ab[2 * b + 1];
+    const double *M = D->Mg + 9 * b;
+    const float m00 = (float)M[0], m01 = (float)M[1], m02 = (float)M[2], m10 = (float)M[3], m11 = (float)M[4];
+    const float m12 = (float)M[5], m20 = (float)M[6], m21 = (float)M[7], m22 = (float)M[8];
+    const float nsig = D->n_sigma, mind = D->min_inv_depth;
+    for (int i = 0; i < H; ++i) {
+        const size_t r = (size_t)i * W;
+        const float v = (float)i;
+#pragma GCC ivdep
+        for (int j = 0; j < W; ++j) {
+            const size_t p = r + j;
+            const float u = (float)j;
+            A[p] = ga * Ikf[p] + gb;
+            const float l0 = mu[p] - nsig * sg[p], l = l0 < mind ? mind : l0; /* clamp_min keeps NaN */
+            const float h0 = mu[p] + nsig * sg[p], hi = h0 < l ? l : h0;
+            lo[p] = l;
+            span[p] = hi - l;
+            hip[p] = hi;
+            P0[p] = m00 * u + m01 * v + m02;
+            P1[p] = m10 * u + m11 * v + m12;
+            P2[p] = m20 * u + m21 * v + m22;
+        }
+        const float *a_ = A + r, *k_ = Ikf + r;
+        float *o0 = hA + (size_t)i * w2, *o1 = hAA + (size_t)i * w2, *o2 = hI + (size_t)i * w2, *o3 = hII + (size_t)i * w2;
+#pragma GCC ivdep
+        for (int j = 0; j < w2; ++j) {
+            o0[j] = (a_[j] + a_[j + 1]) + a_[j + 2];
+            o1[j] = (a_[j] * a_[j] + a_[j + 1] * a_[j + 1]) + a_[j + 2] * a_[j + 2];
+            o2[j] = (k_[j] + k_[j + 1]) + k_[j + 2];
+            o3[j] = (k_[j] * k_[j] + k_[j + 1] * k_[j + 1]) + k_[j + 2] * k_[j + 2];
+        }
+    }
+    const float tiny = 1.17549435e-38f, vfl = D->var_floor, minv = D->min_var, zm = D->zero_mean ? 1.f : 0.f;
+    const float floor_a = D->zero_mean ? vfl : tiny;
+    for (int i = 0; i < h; ++i) {
+        const size_t q0 = (size_t)i * w2, q1 = q0 + w2, q2 = q1 + w2, o = (size_t)i * wi;
+#pragma GCC ivdep
+        for (int j = 0; j < wi; ++j) {
+            const float s_a = (hA[q0 + j] + hA[q1 + j]) + hA[q2 + j];
+            const float s_aa = (hAA[q0 + j] + hAA[q1 + j]) + hAA[q2 + j];
+            const float m = ((hI[q0 + j] + hI[q1 + j]) + hI[q2 + j]) / 9.f;
+            const float e2 = ((hII[q0 + j] + hII[q1 + j]) + hII[q2 + j]) / 9.f;
+            const float var0 = e2 - m * m, var = var0 < 0.f ? 0.f : var0;
+            tex[o + j] = (float)(var >= minv);
+            const float s9 = zm * (s_a / 9.f);
+            const float va = s_aa - s_a * s9; /* s_aa where not zero_mean */
+            sa9[o + j] = s9;
+            isd[o + j] = 1.f / sqrtf(va < floor_a ? floor_a : va);
+        }
+    }
+    const double *kt = D->ktg + 3 * b;
+    cand_in c = {A, sa9, isd, D->I_f + N * b, lo, span, P0, (float)kt[0], (float)kt[1], (float)kt[2]};
+    *in = c;
+}
+
+/* Candidates [k0, k1) of one element: best (first maximum), its k, and the lowest score per interior pixel. */
+static void dsearch_candidates(const dsearch_args *D, const cand_in *in, int k0c, int k1c, float *best, float *worst,
+                               int *best_k, float *buf)
+{
+    const int H = D->H, W = D->W, N = H * W, h = H - 2, wi = W - 2, n = D->n;
     float *restrict ix = buf, *restrict iy = buf + N, *restrict wv = buf + 2 * (size_t)N;
     float *restrict sp = buf + 3 * (size_t)N, *restrict w2 = buf + 4 * (size_t)N, *restrict wa = buf + 5 * (size_t)N;
     const float tiny = 1.17549435e-38f, sxw = 0.5f * (float)(W - 1), syh = 0.5f * (float)(H - 1);
-    const float zm = J->zero_mean ? 1.f : 0.f, vfloor = J->zero_mean ? J->var_floor : tiny, full = J->full_support;
-    for (int b = J->el0; b < J->el1; ++b) {
-        const float *restrict P0 = J->P + (size_t)3 * N * b, *restrict P1 = P0 + N, *restrict P2 = P1 + N;
-        const float *restrict lo = J->lo + (size_t)N * b, *restrict span = J->span + (size_t)N * b;
-        const float *restrict A = J->A + (size_t)N * b;
-        const float *restrict I = J->I_f + (size_t)N * b;
-        const float k0 = J->kt[3 * b], k1 = J->kt[3 * b + 1], k2 = J->kt[3 * b + 2];
-        const float *restrict sa9 = J->s_a9 + (size_t)h * wi * b, *restrict isd = J->inv_sd_a + (size_t)h * wi * b;
-        float *restrict best = J->best + (size_t)h * wi * b, *restrict worst = J->worst + (size_t)h * wi * b;
-        int *restrict bk = J->best_k + (size_t)h * wi * b;
-        for (int p = 0; p < h * wi; ++p) {
-            best[p] = -INFINITY;
-            worst[p] = INFINITY;
-            bk[p] = 0;
+    const float zm = D->zero_mean ? 1.f : 0.f, vfloor = D->zero_mean ? D->var_floor : tiny, full = D->full_support;
+    const float *restrict P0 = in->P, *restrict P1 = P0 + N, *restrict P2 = P1 + N;
+    const float *restrict lo = in->lo, *restrict span = in->span, *restrict A = in->A, *restrict I = in->I_f;
+    const float k0 = in->k0, k1 = in->k1, k2 = in->k2;
+    for (int p = 0; p < h * wi; ++p) {
+        best[p] = -INFINITY;
+        worst[p] = INFINITY;
+        best_k[p] = 0;
+    }
+    for (int k = k0c; k < k1c; ++k) {
+        const float frac = (float)k / (float)(n - 1);
+#pragma GCC ivdep
+        for (int p = 0; p < N; ++p) {
+            const float rho = lo[p] + span[p] * frac;
+            const float qx = P0[p] + rho * k0, qy = P1[p] + rho * k1, qz = P2[p] + rho * k2;
+            const float iden = 1.f / (qz > tiny ? qz : tiny);
+            float gx = qx * iden, gy = qy * iden;
+            gx = gx < -2.f ? -2.f : (gx > 2.f ? 2.f : gx);
+            gy = gy < -2.f ? -2.f : (gy > 2.f ? 2.f : gy);
+            ix[p] = (gx + 1.f) * sxw;
+            iy[p] = (gy + 1.f) * syh;
         }
-        for (int k = J->k0; k < J->k1; ++k) {
-            const float frac = (float)k / (float)(n - 1);
+        sample_with_support(N, I, H, W, ix, iy, wv, sp);
 #pragma GCC ivdep
-            for (int p = 0; p < N; ++p) {
-                const float rho = lo[p] + span[p] * frac;
-                const float qx = P0[p] + rho * k0, qy = P1[p] + rho * k1, qz = P2[p] + rho * k2;
-                const float iden = 1.f / (qz > tiny ? qz : tiny);
-                float gx = qx * iden, gy = qy * iden;
-                gx = gx < -2.f ? -2.f : (gx > 2.f ? 2.f : gx);
-                gy = gy < -2.f ? -2.f : (gy > 2.f ? 2.f : gy);
-                ix[p] = (gx + 1.f) * sxw;
-                iy[p] = (gy + 1.f) * syh;
-            }
-            sample_with_support(N, I, H, W, ix, iy, wv, sp);
+        for (int p = 0; p < N; ++p) {
+            w2[p] = wv[p] * wv[p];
+            wa[p] = wv[p] * A[p];
+        }
+        for (int i = 0; i < h; ++i) {
+            const float *restrict r0 = wv + (size_t)i * W, *restrict r1 = r0 + W, *restrict r2 = r1 + W;
+            const float *restrict s0 = sp + (size_t)i * W, *restrict s1 = s0 + W, *restrict s2 = s1 + W;
+            const float *restrict q0 = w2 + (size_t)i * W, *restrict q1 = q0 + W, *restrict q2 = q1 + W;
+            const float *restrict a0 = wa + (size_t)i * W, *restrict a1 = a0 + W, *restrict a2 = a1 + W;
+            const float *restrict m9 = in->s_a9 + (size_t)i * wi, *restrict sd = in->inv_sd_a + (size_t)i * wi;
+            float *restrict bo = best + (size_t)i * wi, *restrict wo = worst + (size_t)i * wi;
+            int *restrict ko = best_k + (size_t)i * wi;
 #pragma GCC ivdep
-            for (int p = 0; p < N; ++p) {
-                w2[p] = wv[p] * wv[p];
-                wa[p] = wv[p] * A[p];
-            }
-            for (int i = 0; i < h; ++i) {
-                const float *restrict r0 = wv + (size_t)i * W, *restrict r1 = r0 + W, *restrict r2 = r1 + W;
-                const float *restrict s0 = sp + (size_t)i * W, *restrict s1 = s0 + W, *restrict s2 = s1 + W;
-                const float *restrict q0 = w2 + (size_t)i * W, *restrict q1 = q0 + W, *restrict q2 = q1 + W;
-                const float *restrict a0 = wa + (size_t)i * W, *restrict a1 = a0 + W, *restrict a2 = a1 + W;
-                const float *restrict m9 = sa9 + (size_t)i * wi, *restrict sd = isd + (size_t)i * wi;
-                float *restrict bo = best + (size_t)i * wi, *restrict wo = worst + (size_t)i * wi;
-                int *restrict ko = bk + (size_t)i * wi;
-#pragma GCC ivdep
-                for (int j = 0; j < wi; ++j) {
-                    const float sb = r0[j] + r0[j + 1] + r0[j + 2] + r1[j] + r1[j + 1] + r1[j + 2] + r2[j] + r2[j + 1] + r2[j + 2];
-                    const float s1s = s0[j] + s0[j + 1] + s0[j + 2] + s1[j] + s1[j + 1] + s1[j + 2] + s2[j] + s2[j + 1] + s2[j + 2];
-                    const float sbb = q0[j] + q0[j + 1] + q0[j + 2] + q1[j] + q1[j + 1] + q1[j + 2] + q2[j] + q2[j + 1] + q2[j + 2];
-                    const float sab = a0[j] + a0[j + 1] + a0[j + 2] + a1[j] + a1[j + 1] + a1[j + 2] + a2[j] + a2[j + 1] + a2[j + 2];
-                    const float cov = sab - zm * m9[j] * sb;
-                    const float vraw = sbb - zm * sb * sb * (1.f / 9.f);
-                    const float vb = vraw > vfloor ? vraw : vfloor;
-                    const float pen = s1s - full;
-                    const float score = cov / sqrtf(vb) * sd[j] + (pen < 0.f ? pen : 0.f) * 1e12f;
-                    const int upd = score > bo[j];
-                    bo[j] = upd ? score : bo[j];
-                    ko[j] = upd ? k : ko[j];
-                    wo[j] = score < wo[j] ? score : wo[j];
-                }
+            for (int j = 0; j < wi; ++j) {
+                const float sb = r0[j] + r0[j + 1] + r0[j + 2] + r1[j] + r1[j + 1] + r1[j + 2] + r2[j] + r2[j + 1] + r2[j + 2];
+                const float s1s = s0[j] + s0[j + 1] + s0[j + 2] + s1[j] + s1[j + 1] + s1[j + 2] + s2[j] + s2[j + 1] + s2[j + 2];
+                const float sbb = q0[j] + q0[j + 1] + q0[j + 2] + q1[j] + q1[j + 1] + q1[j + 2] + q2[j] + q2[j + 1] + q2[j + 2];
+                const float sab = a0[j] + a0[j + 1] + a0[j + 2] + a1[j] + a1[j + 1] + a1[j + 2] + a2[j] + a2[j + 1] + a2[j + 2];
+                const float cov = sab - zm * m9[j] * sb;
+                const float vraw = sbb - zm * sb * sb * (1.f / 9.f);
+                const float vb = vraw > vfloor ? vraw : vfloor;
+                const float pen = s1s - full;
+                const float score = cov / sqrtf(vb) * sd[j] + (pen < 0.f ? pen : 0.f) * 1e12f;
+                const int upd = score > bo[j];
+                bo[j] = upd ? score : bo[j];
+                ko[j] = upd ? k : ko[j];
+                wo[j] = score < wo[j] ? score : wo[j];
             }
         }
     }
-    free(buf);
 }
 
-static void *search_thread(void *p)
+/* The winner's tests, the outputs and tau^2 of element b. */
+static void dsearch_finish(const dsearch_args *D, int b, const float *prep, const float *best, const float *worst,
+                           const int *best_k)
 {
-    search_elements((const search_job *)p);
+    const int H = D->H, W = D->W, h = H - 2, wi = W - 2, n = D->n;
+    const size_t N = (size_t)H * W;
+    const float *lo = prep + N, *span = prep + 2 * N, *hip = prep + 3 * N, *tex = prep + 7 * N + 2 * (size_t)h * wi;
+    const float *mu = D->mu + N * b;
+    float *meas = D->measurement + N * b, *ncc = D->best_ncc + N * b, *t2 = D->tau2 + N * b;
+    unsigned char *has = D->has + N * b, *fail = D->failed + N * b;
+    const float thr = D->ncc_threshold, lim = -1.f - 1e-3f;
+    for (size_t p = 0; p < N; ++p) {
+        meas[p] = mu[p];
+        ncc[p] = NAN;
+        has[p] = 0;
+        fail[p] = 0;
+    }
+    for (int i = 1; i < H - 1; ++i)
+        for (int j = 1; j < W - 1; ++j) {
+            const size_t q = (size_t)(i - 1) * wi + (j - 1), p = (size_t)i * W + j;
+            const float bs = best[q];
+            const int valid = bs > lim; /* false for NaN (a thread without memory) */
+            const int textured = tex[q] != 0.f;
+            const int all_valid = !D->require_full_range || worst[q] > lim;
+            const int ok = valid && textured && bs >= thr && all_valid;
+            const float rho = lo[p] + ((float)best_k[q] / (float)(n - 1)) * span[p];
+            meas[p] = ok ? rho : mu[p];
+            ncc[p] = valid ? bs : NAN;
+            has[p] = (unsigned char)ok;
+            fail[p] = (unsigned char)(valid && textured && bs < thr);
+        }
+    const double *M = D->Mp + 9 * b, *kt = D->ktp + 3 * b;
+    const float m00 = (float)M[0], m01 = (float)M[1], m02 = (float)M[2], m10 = (float)M[3], m11 = (float)M[4];
+    const float m12 = (float)M[5], m20 = (float)M[6], m21 = (float)M[7], m22 = (float)M[8];
+    const float k0 = (float)kt[0], k1 = (float)kt[1], k2 = (float)kt[2];
+    const float tl2 = D->tau_l2, mp = D->min_parallax, tmax = D->tau2_max;
+    for (int i = 0; i < H; ++i) {
+        const float v = (float)i;
+#pragma GCC ivdep
+        for (int j = 0; j < W; ++j) {
+            const size_t p = (size_t)i * W + j;
+            const float u = (float)j, l = lo[p], hh = hip[p];
+            const float P0 = m00 * u + m01 * v + m02, P1 = m10 * u + m11 * v + m12, P2 = m20 * u + m21 * v + m22;
+            const float zl = P2 + k2 * l, zh = P2 + k2 * hh;
+            const float dl = zl != 0.f ? zl : 1.f, dh = zh != 0.f ? zh : 1.f;
+            const float dx = (P0 + k0 * hh) / dh - (P0 + k0 * l) / dl;
+            const float dy = (P1 + k1 * hh) / dh - (P1 + k1 * l) / dl;
+            const float ax = fabsf(dx), ay = fabsf(dy), m = ax > ay ? ax : ay;
+            const float ms = m > 0.f ? m : 1.f, rx = ax / ms, ry = ay / ms;
+            const float d_lambda = m * sqrtf(rx * rx + ry * ry); /* hypot without overflow */
+            const int ok = (d_lambda >= mp) & (zl > 0.f) & (zh > 0.f) & (d_lambda - d_lambda == 0.f);
+            const float qv = span[p] / (ok ? d_lambda : 1.f); /* hi - lo */
+            const float t = qv * qv * tl2;
+            t2[p] = ok ? (t < tmax ? t : tmax) : tmax;
+        }
+    }
+}
+
+typedef struct {
+    const dsearch_args *D;
+    const cand_in *in;
+    int k0, k1;
+    float *best, *worst, *buf;
+    int *best_k;
+} cand_job;
+
+static void *cand_thread(void *v)
+{
+    const cand_job *j = (const cand_job *)v;
+    if (j->buf)
+        dsearch_candidates(j->D, j->in, j->k0, j->k1, j->best, j->worst, j->best_k, j->buf);
     return NULL;
 }
 
-static void search_set_range(void *job, int el0, int el1)
+static void *dsearch_thread(void *v) /* whole elements, claimed one at a time */
 {
-    ((search_job *)job)->el0 = el0;
-    ((search_job *)job)->el1 = el1;
+    dsearch_args *D = (dsearch_args *)v;
+    const size_t N = (size_t)D->H * D->W, n_in = (size_t)(D->H - 2) * (D->W - 2);
+    float *prep = (float *)malloc(sizeof(float) * PREP_FLOATS * N);
+    float *buf = (float *)malloc(sizeof(float) * CAND_FLOATS * N);
+    float *bw = (float *)malloc(sizeof(float) * 2 * n_in);
+    int *bk = (int *)malloc(sizeof(int) * n_in);
+    if (prep && buf && bw && bk) {
+        for (;;) {
+            const int b = __atomic_fetch_add(&D->next, 1, __ATOMIC_RELAXED);
+            if (b >= D->B)
+                break;
+            cand_in in;
+            dsearch_prepare(D, b, prep, buf, &in);
+            dsearch_candidates(D, &in, 0, D->n, bw, bw + n_in, bk, buf);
+            dsearch_finish(D, b, prep, bw, bw + n_in, bk);
+        }
+    }
+    free(prep);
+    free(buf);
+    free(bw);
+    free(bk);
+    return NULL;
 }
 
-/* A, I_f, lo, span (B,H,W); s_a9, inv_sd_a (B,H-2,W-2); P (B,3,H,W); kt (B,3); out best, worst (B,H-2,W-2) float,
-   best_k int. With at least as many elements as threads the elements are split over the threads; else (a single
-   stream) the candidates are, each thread keeping its own best, merged in candidate order (the first maximum
-   wins, as in one pass). Returns 0, or -1 when a buffer cannot be allocated. */
-int fe_depth_search(int B, int H, int W, int n_samples, const float *A, const float *s_a9, const float *inv_sd_a,
-                    const float *I_f, const float *lo, const float *span, const float *P, const float *kt,
-                    int zero_mean, double var_floor, double full_support, int nthreads, float *best, float *worst,
-                    int *best_k)
+/* One element at a time, its candidates split over nthreads threads and merged in candidate order. */
+static int dsearch_split(dsearch_args *D)
 {
-    const size_t n_out = (size_t)B * (H - 2) * (W - 2);
-    for (size_t k = 0; k < n_out; ++k) {
-        best[k] = NAN;
-        worst[k] = NAN;
-        best_k[k] = 0;
+    const int T = D->nthreads;
+    const size_t N = (size_t)D->H * D->W, n_in = (size_t)(D->H - 2) * (D->W - 2);
+    float *prep = (float *)malloc(sizeof(float) * PREP_FLOATS * N);
+    float *bufs = (float *)malloc(sizeof(float) * CAND_FLOATS * N * T);
+    float *bw = (float *)malloc(sizeof(float) * 2 * n_in * T);
+    int *bk = (int *)malloc(sizeof(int) * n_in * T);
+    int rc = 0;
+    if (!prep || !bufs || !bw || !bk) {
+        rc = -1;
+        goto done;
+    }
+    for (int b = 0; b < D->B; ++b) {
+        cand_in in;
+        dsearch_prepare(D, b, prep, bufs, &in);
+        cand_job jobs[64];
+        pthread_t tid[64];
+        int started[64] = {0};
+        for (int t = 0; t < T; ++t) {
+            cand_job j = {D, &in, D->n * t / T, D->n * (t + 1) / T, bw + 2 * n_in * t, bw + 2 * n_in * t + n_in,
+                          bufs + CAND_FLOATS * N * t, bk + n_in * t};
+            jobs[t] = j;
+        }
+        for (int t = 1; t < T; ++t)
+            started[t] = pthread_create(&tid[t], NULL, cand_thread, &jobs[t]) == 0;
+        cand_thread(&jobs[0]);
+        for (int t = 1; t < T; ++t) {
+            if (started[t])
+                pthread_join(tid[t], NULL);
+            else
+                cand_thread(&jobs[t]);
+        }
+        float *best = jobs[0].best, *worst = jobs[0].worst;
+        int *best_k = jobs[0].best_k;
+        for (int t = 1; t < T; ++t) /* later candidates replace only a strictly better score */
+            for (size_t p = 0; p < n_in; ++p) {
+                if (jobs[t].best[p] > best[p]) {
+                    best[p] = jobs[t].best[p];
+                    best_k[p] = jobs[t].best_k[p];
+                }
+                if (jobs[t].worst[p] < worst[p])
+                    worst[p] = jobs[t].worst[p];
+            }
+        dsearch_finish(D, b, prep, best, worst, best_k);
+    }
+done:
+    free(prep);
+    free(bufs);
+    free(bw);
+    free(bk);
+    return rc;
+}
+
+/* I_kf, I_f, mu, sigma (B,H,W) float32; ab (B,2); Mg, Mp (B,3,3) row-major; ktg, ktp (B,3), float64.
+   params: min_inv_depth, n_sigma, ncc_threshold, min_patch_std^2, var_floor, full_support, tau_lambda^2,
+   min_parallax, tau2_max. Out (B,H,W): measurement, best_ncc, tau2 float32; has, failed uint8 (pre-filled here:
+   an element no thread could get memory for keeps mu, NaN, no measurement). Returns 0, or -1 when no buffer could
+   be allocated. */
+int fe_depth_search(int B, int H, int W, int n_samples, const float *I_kf, const float *I_f, const float *mu,
+                    const float *sigma, const double *ab, const double *Mg, const double *ktg, const double *Mp,
+                    const double *ktp, int zero_mean, int require_full_range, const double *params, int nthreads,
+                    float *measurement, unsigned char *has, float *best_ncc, float *tau2, unsigned char *failed)
+{
+    const size_t n_all = (size_t)B * H * W;
+    for (size_t p = 0; p < n_all; ++p) {
+        measurement[p] = mu[p];
+        best_ncc[p] = NAN;
+        tau2[p] = (float)params[8];
+        has[p] = 0;
+        failed[p] = 0;
     }
     if (nthreads < 1)
         nthreads = 1;
     if (nthreads > 64)
         nthreads = 64;
-    const int split_candidates = B < nthreads && n_samples >= 2 * nthreads;
-    if (!split_candidates) {
-        search_job jobs[64];
-        for (int t = 0; t < 64; ++t) {
-            search_job j = {B, H, W, n_samples, A, s_a9, inv_sd_a, I_f, lo, span, P, kt, zero_mean,
-                            (float)var_floor, (float)full_support, best, worst, best_k, 0, 0, 0, n_samples};
-            jobs[t] = j;
-        }
-        parallel_rows(search_thread, jobs, sizeof(search_job), B, nthreads, search_set_range);
-        return 0;
+    dsearch_args D = {B, H, W, n_samples, I_kf, I_f, mu, sigma, ab, Mg, ktg, Mp, ktp, zero_mean, require_full_range,
+                      (float)params[0], (float)params[1], (float)params[2], (float)params[3], (float)params[4],
+                      (float)params[5], (float)params[6], (float)params[7], (float)params[8], measurement, best_ncc,
+                      tau2, has, failed, 0, 1};
+    if (B < nthreads && n_samples >= 2 * nthreads) {
+        D.nthreads = nthreads;
+        return dsearch_split(&D);
     }
-    float *fbuf = (float *)malloc(sizeof(float) * 2 * n_out * (size_t)(nthreads - 1));
-    int *kbuf = (int *)malloc(sizeof(int) * n_out * (size_t)(nthreads - 1));
-    if (!fbuf || !kbuf) {
-        free(fbuf);
-        free(kbuf);
-        return -1;
-    }
-    for (size_t k = 0; k < 2 * n_out * (size_t)(nthreads - 1); ++k)
-        fbuf[k] = NAN; /* a thread that cannot allocate its buffer leaves NaN, which the merge never takes */
-    memset(kbuf, 0, sizeof(int) * n_out * (size_t)(nthreads - 1));
-    search_job jobs[64];
+    const int T = nthreads < B ? nthreads : (B > 0 ? B : 1);
     pthread_t tid[64];
     int started[64] = {0};
-    for (int t = 0; t < nthreads; ++t) {
-        float *bo = t == 0 ? best : fbuf + 2 * n_out * (t - 1), *wo = t == 0 ? worst : bo + n_out;
-        int *ko = t == 0 ? best_k : kbuf + n_out * (t - 1);
-        search_job j = {B, H, W, n_samples, A, s_a9, inv_sd_a, I_f, lo, span, P, kt, zero_mean, (float)var_floor,
-                        (float)full_support, bo, wo, ko, 0, B, n_samples * t / nthreads, n_samples * (t + 1) / nthreads};
-        jobs[t] = j;
-    }
-    for (int t = 1; t < nthreads; ++t)
-        started[t] = pthread_create(&tid[t], NULL, search_thread, &jobs[t]) == 0;
-    search_thread(&jobs[0]);
-    for (int t = 1; t < nthreads; ++t) {
+    for (int t = 1; t < T; ++t)
+        started[t] = pthread_create(&tid[t], NULL, dsearch_thread, &D) == 0;
+    dsearch_thread(&D);
+    for (int t = 1; t < T; ++t)
         if (started[t])
             pthread_join(tid[t], NULL);
-        else
-            search_thread(&jobs[t]);
-    }
-    for (int t = 1; t < nthreads; ++t) { /* later candidates replace only a strictly better score */
-        const float *bo = jobs[t].best, *wo = jobs[t].worst;
-        const int *ko = jobs[t].best_k;
-        for (size_t p = 0; p < n_out; ++p) {
-            if (bo[p] > best[p]) {
-                best[p] = bo[p];
-                best_k[p] = ko[p];
-            }
-            if (wo[p] < worst[p])
-                worst[p] = wo[p];
-        }
-    }
-    free(fbuf);
-    free(kbuf);
-    return 0;
+    return D.next < B ? -1 : 0;
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
