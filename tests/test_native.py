@@ -312,3 +312,29 @@ def test_posterior_matches_torch(penalty, with_failed):
     for name in ("mu", "sigma2", "alpha", "beta"):
         torch.testing.assert_close(getattr(nat, name), getattr(ref, name), rtol=2e-5, atol=1e-7, msg=name)
     assert (ref.alpha < a - 0.5).any() and (ref.alpha > a + 0.5).any()  # both kinds of measurement occurred
+
+
+def test_pipeline_is_independent_of_threads(tmp_path):
+    """Determinism across machines: a batch of snippets through the whole front-end (native kernels) gives
+    bit-identical poses and keyframe maps with 1 and 2 threads."""
+    from frontend_eval.frontend.pipeline import run_snippets
+    from frontend_eval.frontend.settings import get_setting
+
+    synthetic.generate("street", tmp_path, frames=8, seed=2)
+    ds = open_dataset(tmp_path)
+    seq = ds.sequence(ds.sequence_names[0])
+    pred = make_predictor("simulated", seq)
+    wins = [np.arange(0, 5), np.arange(3, 8)]
+    before = torch.get_num_threads()
+    try:
+        runs = []
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            runs.append(run_snippets(seq, wins, pred, get_setting("full"), keep_maps=True))
+    finally:
+        torch.set_num_threads(before)
+    for x, y in zip(*runs):
+        assert np.isfinite(x.T_c0_c).all()
+        np.testing.assert_array_equal(x.T_c0_c, y.T_c0_c)
+        np.testing.assert_array_equal(x.keyframes[0].mu, y.keyframes[0].mu)
+        np.testing.assert_array_equal(x.keyframes[0].inlier_prob, y.keyframes[0].inlier_prob)

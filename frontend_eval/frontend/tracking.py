@@ -772,18 +772,25 @@ def _track_torch(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params:
     idx = np.arange(B)
     T0, init0 = starts_np[sel, idx], init_finite[sel, idx]
     T0s, ab0s = Ts[sel, idx], abs_[sel, idx]
-    as_t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(dev, dt)
-    cost_init, _, _ = _level_objective(levels[0], as_t(T0s), as_t(ab0s), params)
-    T32, ab32 = as_t(T), as_t(ab)
+    cost_init, _, _ = _level_objective(levels[0], _tensor(T0s, dev, dt), _tensor(ab0s, dev, dt), params)
+    T32, ab32 = _tensor(T, dev, dt), _tensor(ab, dev, dt)
     cost, n_valid, abs_err = _level_objective(levels[0], T32, ab32, params)
     frame_std = I_f.reshape(B, -1).std(dim=1)
     median = _median_depth(mu, depth_ok0)
-    np_ = lambda x: x.detach().cpu().numpy()
-    return _Aligned(T=np_(T32).astype(np.float64), ab=np_(ab32).astype(np.float64), T0=T0, init_finite=init0,
-                    cost=np_(cost).astype(np.float64), cost_init=np_(cost_init).astype(np.float64),
-                    n_valid=np_(n_valid).astype(np.int64), abs_err=np_(abs_err).astype(np.float64), n_depth=n_depth,
-                    median_depth=np_(median).astype(np.float64), frame_std=np_(frame_std).astype(np.float64),
+    return _Aligned(T=_f64(T32), ab=_f64(ab32), T0=T0, init_finite=init0, cost=_f64(cost), cost_init=_f64(cost_init),
+                    n_valid=n_valid.cpu().numpy().astype(np.int64), abs_err=_f64(abs_err), n_depth=n_depth,
+                    median_depth=_f64(median), frame_std=_f64(frame_std),
                     iterations=iters)
+
+
+def _tensor(x: np.ndarray, dev, dt) -> Tensor:
+    """A numpy array as a tensor of dtype dt on dev."""
+    return torch.from_numpy(np.ascontiguousarray(x)).to(dev, dt)
+
+
+def _f64(x: Tensor) -> np.ndarray:
+    """A tensor as a float64 numpy array on the host."""
+    return x.detach().cpu().numpy().astype(np.float64)
 
 
 def _rotation_angle_deg(R: np.ndarray) -> np.ndarray:
@@ -813,7 +820,10 @@ def _result(out: _Aligned, params: TrackingParams, dev) -> TrackingResult:
             ) or _frame_failure(float(out.frame_std[i]), float(out.ab[i, 0]), params)
         )
     failed = np.array([bool(r) for r in reasons])
-    as_t = lambda x, d=dt: torch.from_numpy(np.ascontiguousarray(x)).to(dev, d)
+
+    def as_t(x, d=dt):
+        return _tensor(x, dev, d)
+
     T_out = np.where(failed[:, None, None], np.nan, out.T)
     ab_out = np.where(failed[:, None], np.nan, out.ab)
     return TrackingResult(

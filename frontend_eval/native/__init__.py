@@ -1,7 +1,9 @@
-"""Fused C kernels for the CPU hot loops, compiled on first use with the system C compiler and loaded by ctypes.
+"""C kernels of the front-end's steps on the CPU, compiled on first use with the system C compiler, loaded by ctypes.
 
-Eager torch on a CPU streams every intermediate image of the tracking and depth-search loops through memory (each
-op is one pass); the kernels in ``kernels.c`` do the same arithmetic in one pass per pixel. They are optional: where
+Eager torch on a CPU streams every intermediate image through memory (each op is one pass), and the alignment's
+controller pays a host round trip per iteration; the kernels in ``kernels.c`` do the same arithmetic in one pass
+per pixel, and run whole steps (the pyramid, the coarse-to-fine alignment, the depth search, the posterior update)
+in one call per batch. They are optional: where
 no C compiler is found, where the build fails, or with ``FRONTEND_EVAL_NATIVE=0`` in the environment, the front-end
 runs its torch code (the reference, and the path on GPUs) and ``status()`` says why. tests/test_native.py checks
 that both paths give the same numbers.
@@ -313,22 +315,24 @@ def pyramid(I_f, I_kf, mu, W, cams: np.ndarray, min_pixels_per_thread: int = 163
     B, H, Wd = I_f.shape
     L = cams.shape[0]
     I_f, I_kf, mu, W = (_f32(t) for t in (I_f, I_kf, mu, W))
-    shapes = [(H >> l, Wd >> l) for l in range(L)]
-    # per level: I_f, I_kf (levels > 0), μ, W, ok, X (3), I_stack (3), W_out, ok_out, each its own block (below
-    # glibc's mmap threshold once runtime.keep_freed_memory_for_reuse ran, so they are reused, not faulted in anew)
-    take = lambda n: torch.empty(B * n, dtype=torch.float32)
+    shapes = [(H >> lvl, Wd >> lvl) for lvl in range(L)]
+
+    def take(n):  # per level: I_f, I_kf (levels > 0), μ, W, ok, X (3), I_stack (3), W_out, ok_out, each its own
+        # block (below glibc's mmap threshold once runtime.keep_freed_memory_for_reuse ran, so reused, not faulted in)
+        return torch.empty(B * n, dtype=torch.float32)
+
     levels, ptrs, scratch = [], [], []
-    for l, (h, w) in enumerate(shapes):
+    for lvl, (h, w) in enumerate(shapes):
         n = h * w
-        If_l = I_f if l == 0 else take(n).view(B, h, w)
-        Ikf_l = I_kf if l == 0 else take(n).view(B, h, w)
+        If_l = I_f if lvl == 0 else take(n).view(B, h, w)
+        Ikf_l = I_kf if lvl == 0 else take(n).view(B, h, w)
         mu_l, W_l, ok_l = (take(n).view(B, h, w) for _ in range(3))
         X = take(3 * n).view(B, 3, n)
         stack = take(3 * n).view(B, 3, h, w)
         W_out, ok_out = take(n).view(B, h, w), take(n).view(B, h, w)
         scratch += [mu_l, W_l, ok_l]  # alive until the call returns
         ptrs.append([_ptr(t) for t in (If_l, Ikf_l, mu_l, W_l, ok_l, X, stack, W_out, ok_out)])
-        levels.append(PyramidLevel(If_l, Ikf_l, X, stack, W_out, ok_out, np.ascontiguousarray(cams[l])))
+        levels.append(PyramidLevel(If_l, Ikf_l, X, stack, W_out, ok_out, np.ascontiguousarray(cams[lvl])))
     ptrs = np.array(ptrs, dtype=np.uintp)
     cams = np.ascontiguousarray(cams, dtype=np.float64)
     stats = np.empty((B, 3))

@@ -1,10 +1,15 @@
-/* Fused CPU kernels of the front-end's two hot loops (compiled on first use by frontend_eval/native/__init__.py).
+/* CPU kernels of the front-end's steps (compiled on first use by frontend_eval/native/__init__.py): the alignment
+   pyramid (fe_pyramid), one evaluation of the alignment at a level (fe_track_level) and the whole coarse-to-fine
+   Gauss-Newton / LM controller built on it (fe_align), the per-pixel depth search with tau^2 (fe_depth_search;
+   fe_tau2 alone), and the Gaussian x Beta posterior update (fe_posterior).
 
-   Each function is the single-pass equivalent of a chain of eager torch ops in frontend_eval/frontend/; the torch
-   code stays the reference (and the path on GPUs), and tests/test_native.py checks the two agree.
+   Each function is the equivalent of a chain of eager torch ops (and, for fe_align, of the Python controller) in
+   frontend_eval/frontend/; the torch code stays the reference (and the path on GPUs), and tests/test_native.py
+   checks the two agree.
 
-   Threads: the rows of all B images are cut into nthreads fixed ranges; every row writes its own float64 partial
-   sums, and rows are added up afterwards in row order, so results do not depend on the thread count. */
+   Threads: work is cut per batch element where there are enough elements (an element's numbers never depend on
+   which thread ran it), else per row or per candidate; per-row float64 partial sums are added in row order and
+   split candidates are merged in candidate order, so results do not depend on the thread count. */
 
 #include <math.h>
 #include <pthread.h>
