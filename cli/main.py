@@ -10,6 +10,7 @@ from frontend_eval import __version__
 
 from .evaluate_cmd import evaluate
 from .info_cmd import info
+from .run_cmd import compare, run, table
 from .synth_cmd import synth
 from .track_cmd import track
 
@@ -30,6 +31,9 @@ main.add_command(info)
 main.add_command(synth)
 main.add_command(evaluate)
 main.add_command(track)
+main.add_command(run)
+main.add_command(table)
+main.add_command(compare)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

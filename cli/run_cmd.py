@@ -1,0 +1,125 @@
+"""``frontend-eval run`` (the ablation sweep), ``table`` (rebuild a run's tables and plots) and ``compare``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .common import handle_errors
+
+ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
+
+
+@click.command()
+@click.option("--config", "config_path", default=None,
+              help="YAML config or preset (kitti, scannet, synthetic); default by dataset kind.")
+@click.option("--data", "root", type=click.Path(file_okay=False, path_type=str), default=None,
+              help="Dataset folder (default: the embedded synthetic street and room sets).")
+@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
+              help="Dataset layout (auto-detected when omitted).")
+@click.option("--sequences", default=None, help="Comma-separated sequence names (default: all).")
+@click.option("--settings", default=ALL_SETTINGS, show_default=True, help="Comma-separated ablation settings.")
+@click.option("--methods", default=None,
+              help="frontend and/or orb_short, comma-separated [default: frontend,orb_short; frontend for "
+                   "--protocol sequence].")
+@click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
+              help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor).")
+@click.option("--snippet-length", type=click.IntRange(min=2), default=None,
+              help="Frames per snippet (default: the config's; 5 = KITTI protocol, 30 = ScanNet protocol).")
+@click.option("--protocol", type=click.Choice(["snippets", "sequence"]), default="snippets", show_default=True,
+              help="snippets: every snippet of every sequence; sequence: each sequence end to end.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Worker processes (units of work are shared out; torch threads are split between them).")
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda (cuda:N).")
+@click.option("--resume", is_flag=True, help="Finish a killed run in --out: compute only what is missing.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=str), default=None,
+              help="Run folder [default: runs/embedded, or runs/<data folder name>].")
+@handle_errors
+def run(config_path, root, kind, sequences, settings, methods, predictor_spec, snippet_length, protocol, workers,
+        device, resume, quiet, out_dir):
+    """Sweep the paper's five settings (and the ORB baseline) over every snippet of a dataset folder, score them
+    (Zhou ATE, sim(3) ATE, mIoU) and write the paper's Tables I-IV, plots and per-snippet numbers.
+
+    \b
+    With no --data: renders (once, cached) a synthetic street set and a synthetic room set and runs the
+    KITTI-style protocol (5-frame snippets, Zhou ATE) on the street and the ScanNet-style protocol (30-frame
+    snippets, aligned ATE RMSE, mIoU raw vs fused) on the room, under all five settings.
+    \b
+    RUN/snippets.csv            one row per sequence x snippet x method/setting
+    RUN/segmentation.csv        per snippet and class: tp, fp, fn of the raw and fused labels
+    RUN/trajectories/...        per snippet in TUM format (evo_ape reads them), ground truth beside
+    RUN/tables/                 Tables I-IV as Markdown, LaTeX (booktabs) and CSV
+    RUN/figures/                ATE distributions, the outlier-mask figure, trajectories and point clouds
+    RUN/config.yaml, versions.json
+    """
+    from frontend_eval.config import default_config_for, load_config
+    from frontend_eval.datasets import open_dataset
+    from frontend_eval.errors import ConfigError
+    from frontend_eval.frontend.settings import parse_settings
+    from frontend_eval.reporting import tables
+    from frontend_eval.runtime import keep_freed_memory_for_reuse, resolve_device
+    from frontend_eval.sweep.embedded import ensure_embedded
+    from frontend_eval.sweep.plan import Source, parse_methods, parse_sequences
+    from frontend_eval.sweep.sweep import SweepOptions, run_sweep
+
+    setting_names = [s.name for s in parse_settings(settings)]
+    method_names = parse_methods(methods or ("frontend" if protocol == "sequence" else "frontend,orb_short"))
+    if protocol == "sequence" and "orb_short" in method_names:
+        raise ConfigError("orb_short runs on snippets only (it initialises from a snippet's first two frames): "
+                          "drop it from --methods for --protocol sequence")
+    resolve_device(device)
+    cfg = load_config(config_path) if config_path else None
+    seq_names = parse_sequences(sequences)
+    if root is None:
+        if seq_names:
+            raise ConfigError("--sequences needs --data (the embedded default runs its own sequences)")
+        sets = ensure_embedded(echo=None if quiet else (lambda m: click.echo(m, err=True)))
+        sources = [Source(str(sets["street"]), "kitti_odometry", cfg or load_config("synthetic"), predictor_spec,
+                          label="street"),
+                   Source(str(sets["room"]), "scannet", cfg or load_config("scannet"), predictor_spec, label="room")]
+        out_dir = out_dir or "runs/embedded"
+    else:
+        size = None if cfg is None or cfg.dataset.height is None else (cfg.dataset.height, cfg.dataset.width)
+        ds = open_dataset(root, kind=kind or (cfg.dataset.kind if cfg else None), size=size)
+        sources = [Source(str(root), ds.kind, cfg or default_config_for(ds.kind), predictor_spec, seq_names,
+                          label=Path(root).resolve().name)]
+        out_dir = out_dir or f"runs/{Path(root).resolve().name}"
+    keep_freed_memory_for_reuse()
+    opts = SweepOptions(tuple(setting_names), tuple(method_names), protocol, snippet_length, workers, device, quiet)
+    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume,
+                                 echo=None if quiet else (lambda m: click.echo(m, err=True)))
+    click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
+    n_failed = int(snip["failed"].sum())
+    click.echo(f"{len(snip)} snippet results ({n_failed} failed) in {out_dir} ({n_run} batches run now)", err=True)
+
+
+@click.command()
+@click.argument("run_dir", type=click.Path(file_okay=False, path_type=str))
+@handle_errors
+def table(run_dir):
+    """Rebuild the tables and plots of RUN_DIR from its snippets.csv (and segmentation.csv) and print them."""
+    from frontend_eval.reporting import tables
+    from frontend_eval.sweep.store import read_run
+    from frontend_eval.sweep.sweep import write_reports
+
+    snip, seg = read_run(run_dir)
+    write_reports(Path(run_dir), snip, seg)
+    click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
+
+
+@click.command()
+@click.argument("run_a", type=click.Path(file_okay=False, path_type=str))
+@click.argument("run_b", type=click.Path(file_okay=False, path_type=str))
+@handle_errors
+def compare(run_a, run_b):
+    """Per protocol, sequence, method and setting: mean ATEs of RUN_A and RUN_B, their differences (B - A) and the
+    failed counts (a regression check)."""
+    from frontend_eval.reporting import tables
+    from frontend_eval.sweep.store import read_run
+
+    a, _ = read_run(run_a)
+    b, _ = read_run(run_b)
+    diff = tables.compare_runs(a, b)
+    click.echo(diff.to_string(index=False, float_format=lambda x: f"{x:.4f}"))

@@ -1,0 +1,60 @@
+"""The embedded default of ``frontend-eval run``: a small synthetic street set (KITTI odometry layout, moving cars:
+the KITTI-style protocol) and a synthetic room set (ScanNet layout, semantics: the ScanNet-style protocol),
+rendered once with fixed seeds into the user's cache folder and reused."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+#: Bump when the sets below change (a new folder is rendered; old ones are left for the user to delete).
+VERSION = 1
+#: (scene, seed, frames) per set.
+STREET = (("street", 1, 60), ("street", 2, 60))
+ROOM = (("room", 1, 90), ("room", 2, 90))
+
+
+def cache_root() -> Path:
+    """$FRONTEND_EVAL_CACHE, else $XDG_CACHE_HOME/frontend-eval, else ~/.cache/frontend-eval."""
+    root = os.environ.get("FRONTEND_EVAL_CACHE")
+    if root:
+        return Path(root)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return Path(xdg or Path.home() / ".cache") / "frontend-eval"
+
+
+def embedded_root() -> Path:
+    return cache_root() / "embedded" / f"v{VERSION}"
+
+
+def ensure_embedded(echo=None) -> dict[str, Path]:
+    """The street and room dataset folders, rendered first where missing (into a temporary folder, then renamed,
+    so an interrupted or concurrent render never leaves a half-written set): -> {"street": path, "room": path}."""
+    from ..datasets.synthetic import generate
+
+    root = embedded_root()
+    out = {}
+    for name, specs in (("street", STREET), ("room", ROOM)):
+        target = root / name
+        if not (target / ".complete").is_file():
+            if echo:
+                echo(f"rendering the embedded {name} set ({len(specs)} sequences) into {target} (once)")
+            root.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=root))
+            try:
+                for scene, seed, frames in specs:
+                    generate(scene, tmp, frames=frames, seed=seed)
+                (tmp / ".complete").write_text("ok\n")
+                if target.exists():  # an incomplete earlier attempt
+                    shutil.rmtree(target, ignore_errors=True)
+                try:
+                    os.replace(tmp, target)
+                except OSError:  # another process finished first
+                    if not (target / ".complete").is_file():
+                        raise
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+        out[name] = target
+    return out

@@ -1,0 +1,206 @@
+"""One unit of a sweep: a batch of snippets of one sequence through one method (the front-end in one batched
+call, or the ORB baseline snippet by snippet), scored snippet by snippet."""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..datasets import open_dataset
+from ..datasets.base import image_size
+from ..frontend.pipeline import run_snippets
+from ..frontend.settings import get_setting
+from ..predictors.base import Predictor
+from .metrics import COLUMNS, confusion_rows, keyframe_confusions, miou_of, trajectory_errors
+from .plan import Source, Unit, _predictor_params
+
+
+@dataclass
+class UnitResult:
+    """What one unit produced: its rows of snippets.csv and segmentation.csv, and per snippet the timestamps,
+    estimated camera-to-first-camera poses and ground truth (for the trajectory files)."""
+
+    unit: Unit
+    rows: list[dict]
+    seg_rows: list[dict]
+    trajectories: dict = field(default_factory=dict)  # start -> (timestamps (L,), T_c0_c (L,4,4), gt (L,4,4) | None)
+    figure: dict | None = None  # maps of one keyframe for the outlier-mask figure (first unit of a 'full' run)
+
+
+class CachedPredictions(Predictor):
+    """A predictor's frames remembered (least recently used first out, ``capacity`` frames): every setting of a
+    sweep runs the same snippets, so each keyframe is predicted once, not once per setting. Sound because every
+    predictor here is a function of (sequence, frame) (the simulated one is seeded by both)."""
+
+    def __init__(self, inner: Predictor, capacity: int = 96):
+        self.inner = inner
+        self.name = inner.name
+        self.needs_ground_truth = inner.needs_ground_truth
+        self.capacity = int(capacity)
+        self._frames: OrderedDict = OrderedDict()
+
+    def check(self, sequence) -> None:
+        self.inner.check(sequence)
+
+    def predict_frame(self, sequence, index):
+        key = (sequence.name, str(sequence.root), int(index))
+        if key in self._frames:
+            self._frames.move_to_end(key)
+            return self._frames[key]
+        out = self.inner.predict_frame(sequence, index)
+        self._frames[key] = out
+        if len(self._frames) > self.capacity:
+            self._frames.popitem(last=False)
+        return out
+
+
+class Context:
+    """Opened datasets, sequences and predictors of one process, reused across units."""
+
+    def __init__(self, sources: list[Source], device: str = "cpu", run_dir=None):
+        self.sources = sources
+        self.device = device
+        self.run_dir = run_dir  # where whole-sequence runs write their maps and point clouds
+        self._seqs: dict = {}
+        self._predictors: dict = {}
+
+    def sequence(self, si: int, name: str, native_size: bool = False):
+        """The sequence ``name`` of source ``si`` at the working resolution (or the images' own size)."""
+        key = (si, name, native_size)
+        if key not in self._seqs:
+            src = self.sources[si]
+            size = src.size
+            if native_size:
+                seq0 = self.sequence(si, name)
+                images = getattr(seq0, "images", None)
+                size = image_size(images[0]) if images else (seq0.height, seq0.width)
+            self._seqs[key] = open_dataset(src.root, kind=src.kind, size=size).sequence(name)
+        return self._seqs[key]
+
+    def predictor(self, si: int, name: str):
+        from ..predictors import make_predictor
+
+        key = (si, name)
+        if key not in self._predictors:
+            src = self.sources[si]
+            self._predictors[key] = CachedPredictions(
+                make_predictor(src.predictor, self.sequence(si, name), params=_predictor_params(src)))
+        return self._predictors[key]
+
+
+def _gt_labels(seq, indices) -> dict[int, np.ndarray]:
+    """Ground-truth class maps of the given frames (empty when the sequence has none)."""
+    if not getattr(seq, "has_semantics", False) or seq.class_names is None:
+        return {}
+    out = {}
+    for i in indices:
+        sem = seq[int(i)].semantics
+        if sem is not None:
+            out[int(i)] = sem
+    return out
+
+
+def _base_row(unit: Unit, start: int) -> dict:
+    return {"protocol": unit.protocol, "dataset": unit.dataset, "sequence": unit.sequence,
+            "snippet_length": unit.length, "start": int(start), "method": unit.method, "setting": unit.setting}
+
+
+def run_unit(ctx: Context, unit: Unit, want_figure: bool = False) -> UnitResult:
+    """Run and score one unit (see the module docstring)."""
+    if unit.method == "frontend" and unit.protocol == "sequence":
+        return _run_sequence(ctx, unit)
+    if unit.method == "frontend":
+        return _run_frontend(ctx, unit, want_figure)
+    if unit.method == "orb_short":
+        return _run_orb(ctx, unit)
+    raise ValueError(f"unknown method {unit.method!r}")
+
+
+def _run_frontend(ctx: Context, unit: Unit, want_figure: bool) -> UnitResult:
+    src = ctx.sources[unit.source]
+    seq = ctx.sequence(unit.source, unit.sequence)
+    windows = [np.arange(s, s + unit.length) for s in unit.starts]
+    t0 = time.perf_counter()
+    results = run_snippets(seq, windows, ctx.predictor(unit.source, unit.sequence), get_setting(unit.setting),
+                           params=src.config.frontend, device=ctx.device, keep_maps=want_figure)
+    seconds = (time.perf_counter() - t0) / len(windows)
+    rows, seg_rows, traj = [], [], {}
+    n_classes = len(seq.class_names) if seq.class_names else 0
+    figure = None
+    for w, res in zip(windows, results):
+        gt = seq.poses[w] if seq.poses is not None else None
+        err = trajectory_errors(gt, res.T_c0_c)
+        row = _base_row(unit, w[0])
+        cms = keyframe_confusions(res.keyframes, _gt_labels(seq, [k.index for k in res.keyframes]), n_classes) \
+            if n_classes else None
+        reason = res.failure_reason
+        row.update(zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"], sim3_ate=err["sim3_ate"],
+                   valid_ratio=float(np.mean(res.valid_ratio[1:])) if len(w) > 1 else 1.0,
+                   keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=reason,
+                   seconds=seconds, miou_raw=miou_of(cms[0] if cms else None),
+                   miou_fused=miou_of(cms[1] if cms else None), t_rel=float("nan"), r_rel=float("nan"))
+        rows.append({k: row[k] for k in COLUMNS})
+        if cms:
+            base = {k: row[k] for k in ("protocol", "sequence", "start", "method", "setting")}
+            seg_rows += confusion_rows(cms[0], "raw", base) + confusion_rows(cms[1], "fused", base)
+        traj[int(w[0])] = (seq.timestamps[w], res.T_c0_c, None if gt is None else np.linalg.inv(gt[0])[None] @ gt)
+        if want_figure and figure is None and res.keyframes and res.keyframes[0].inlier_prob is not None:
+            kf = res.keyframes[0]
+            figure = {"image": seq[kf.index].color, "prior_mask": kf.prior_inlier_prob,
+                      "inlier_prob": kf.inlier_prob, "sequence": seq.name, "frame": kf.index}
+    return UnitResult(unit, rows, seg_rows, traj, figure)
+
+
+def _run_orb(ctx: Context, unit: Unit) -> UnitResult:
+    from ..baselines.orb_short import orb_short
+
+    seq = ctx.sequence(unit.source, unit.sequence, native_size=True)
+    rows, traj = [], {}
+    for s in unit.starts:
+        w = np.arange(s, s + unit.length)
+        res = orb_short([seq.gray(int(i)) for i in w], seq.K)
+        gt = seq.poses[w] if seq.poses is not None else None
+        err = trajectory_errors(gt, res.T_c0_c) if not res.failed else trajectory_errors(None, res.T_c0_c)
+        if res.failed:
+            err = {k: float("nan") for k in ("zhou_ate", "zhou_ate_rmse", "sim3_ate")}
+        row = _base_row(unit, s)
+        row.update(zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"], sim3_ate=err["sim3_ate"],
+                   valid_ratio=float("nan"), keyframes=0, failed=bool(res.failed), reason=res.reason,
+                   seconds=float(res.seconds), miou_raw=float("nan"), miou_fused=float("nan"), t_rel=float("nan"),
+                   r_rel=float("nan"))
+        rows.append({k: row[k] for k in COLUMNS})
+        traj[int(s)] = (seq.timestamps[w], res.T_c0_c, None if gt is None else np.linalg.inv(gt[0])[None] @ gt)
+    return UnitResult(unit, rows, [], traj)
+
+
+def _run_sequence(ctx: Context, unit: Unit) -> UnitResult:
+    """A whole sequence end to end (track_sequence: poses, keyframe maps, point cloud under
+    RUN/sequences/<dataset>/<sequence>/<setting>/), scored by sim(3) ATE and KITTI t_rel / r_rel."""
+    from pathlib import Path
+
+    from ..evaluation.kitti_metrics import kitti_t_rel_r_rel
+    from ..track_sequence import track_sequence
+
+    src = ctx.sources[unit.source]
+    seq = ctx.sequence(unit.source, unit.sequence)
+    out_dir = Path(ctx.run_dir) / "sequences" / unit.key.split("__")[1] / unit.sequence / unit.setting
+    out = track_sequence(seq, get_setting(unit.setting), ctx.predictor(unit.source, unit.sequence), src.config,
+                         out_dir, device=ctx.device)
+    res = out.result
+    w = res.indices
+    gt = seq.poses[w] if seq.poses is not None else None
+    err = trajectory_errors(gt, res.T_c0_c)
+    t_rel = r_rel = float("nan")
+    if gt is not None and np.isfinite(res.T_c0_c).all():
+        rel = kitti_t_rel_r_rel(np.linalg.inv(gt[0])[None] @ gt, res.T_c0_c)
+        t_rel, r_rel = float(rel.t_rel), float(rel.r_rel)
+    row = _base_row(unit, int(w[0]))
+    row.update(zhou_ate=float("nan"), zhou_ate_rmse=float("nan"), sim3_ate=err["sim3_ate"],
+               valid_ratio=float(np.mean(res.valid_ratio[1:])), keyframes=int(res.is_keyframe[1:].sum()),
+               failed=bool(res.failed), reason=res.failure_reason, seconds=float(out.summary["seconds"]),
+               miou_raw=float("nan"), miou_fused=float("nan"), t_rel=t_rel, r_rel=r_rel)
+    traj = {int(w[0]): (seq.timestamps[w], res.T_c0_c, None if gt is None else np.linalg.inv(gt[0])[None] @ gt)}
+    return UnitResult(unit, [{k: row[k] for k in COLUMNS}], [], traj)

@@ -1,0 +1,138 @@
+"""What a sweep runs: every (source, sequence, method, setting) cut into batches of snippets, checked up front so
+that bad names, folders or predictions fail before any long work starts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..config import Config
+from ..datasets import open_dataset
+from ..errors import ConfigError
+from ..evaluation.snippets import make_snippets
+from ..frontend.settings import SETTINGS, parse_settings
+
+METHODS = ("frontend", "orb_short")  # the front-end under its settings, and the measured ORB baseline
+PROTOCOLS = ("snippets", "sequence")
+#: Snippets up to this length are scored as KITTI odometry is (Zhou ATE, Table I); longer as ScanNet (Table III).
+KITTI_MAX_LENGTH = 5
+
+
+@dataclass(frozen=True)
+class Source:
+    """One dataset folder and how it is read and run."""
+
+    root: str  # dataset folder
+    kind: str | None  # reader kind (None: detected)
+    config: Config  # the resolved configuration for this source
+    predictor: str  # predictor spec (simulated, files:DIR, sensor)
+    sequences: tuple[str, ...] = ()  # the sequences to run (empty: all)
+    label: str = ""  # a short name for messages (default: the folder)
+
+    @property
+    def size(self) -> tuple[int, int] | None:
+        d = self.config.dataset
+        return None if d.height is None else (int(d.height), int(d.width))
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One batch of work: snippets ``starts`` (each ``length`` frames) of one sequence, one method and setting."""
+
+    source: int  # index into the sweep's sources
+    protocol: str  # kitti_snippets | scannet_snippets | sequence
+    dataset: str  # the source's label
+    sequence: str
+    method: str  # frontend | orb_short
+    setting: str  # a setting name for the front-end, '' for a baseline
+    length: int  # frames per snippet (the whole sequence for the sequence protocol)
+    starts: tuple[int, ...] = field(default_factory=tuple)
+
+    @property
+    def key(self) -> str:
+        """A file-name-safe name, unique within a run."""
+        who = self.method if not self.setting else f"{self.method}-{self.setting}"
+        return f"{self.protocol}__{_safe(self.dataset)}__{_safe(self.sequence)}__{who}__{self.starts[0]:06d}"
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(name))
+
+
+def protocol_of(protocol: str, length: int) -> str:
+    """The scoring protocol: 'sequence', or 'kitti_snippets' for short snippets, 'scannet_snippets' for long."""
+    if protocol == "sequence":
+        return "sequence"
+    return "kitti_snippets" if length <= KITTI_MAX_LENGTH else "scannet_snippets"
+
+
+def parse_methods(spec: str) -> list[str]:
+    """A comma-separated method list, checked (ConfigError naming an unknown one)."""
+    names = [m.strip() for m in spec.split(",") if m.strip()]
+    if not names:
+        raise ConfigError(f"no method given (valid: {', '.join(METHODS)})")
+    for m in names:
+        if m not in METHODS:
+            raise ConfigError(f"unknown method {m!r} (valid: {', '.join(METHODS)})")
+    return list(dict.fromkeys(names))
+
+
+def parse_sequences(spec: str | None) -> tuple[str, ...]:
+    """'09,10' -> ('09', '10'); None or '' -> () (all)."""
+    if not spec:
+        return ()
+    return tuple(dict.fromkeys(s.strip() for s in spec.split(",") if s.strip()))
+
+
+def plan_units(sources: list[Source], settings: list[str], methods: list[str], protocol: str,
+               snippet_length: int | None = None) -> list[Unit]:
+    """Every unit of work, in a fixed order; opens each source (DataError on a bad folder, ConfigError on an unknown
+    sequence) and checks its predictor against every sequence (e.g. a predictions folder missing frames)."""
+    from ..predictors import make_predictor
+
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol {protocol!r} (valid: {', '.join(PROTOCOLS)})")
+    parse_settings(",".join(settings))
+    units: list[Unit] = []
+    for si, src in enumerate(sources):
+        ds = open_dataset(src.root, kind=src.kind, size=src.size)
+        names = list(src.sequences) or ds.sequence_names
+        for n in names:
+            if n not in ds.sequence_names:
+                raise ConfigError(f"{src.root}: no sequence {n!r} (found: {', '.join(ds.sequence_names) or 'none'})")
+        ev = src.config.evaluation
+        L = int(snippet_length or ev.snippet_length)
+        label = src.label or str(src.root)
+        for name in names:
+            seq = ds.sequence(name)
+            if "frontend" in methods:
+                params = _predictor_params(src)
+                make_predictor(src.predictor, seq, params=params)  # checks every frame can be served
+            if protocol == "sequence":
+                starts_batches = [(0,)]
+                length = len(seq)
+            else:
+                starts = [s.start for s in make_snippets(seq, L, ev.snippet_stride)]
+                if not starts:
+                    continue
+                bs = ev.batch_size
+                starts_batches = [tuple(starts[i : i + bs]) for i in range(0, len(starts), bs)]
+                length = L
+            proto = protocol_of(protocol, length)
+            for batch in starts_batches:  # batch-major: the settings of a batch share its keyframe predictions
+                for method in methods:
+                    for setting in (settings if method == "frontend" else [""]):
+                        units.append(Unit(si, proto, label, name, method, setting, length, batch))
+    return units
+
+
+def _predictor_params(src: Source):
+    """The error-level parameters the source's predictor takes (simulated / sensor), else None."""
+    if src.predictor == "simulated":
+        return src.config.predictor.simulated
+    if src.predictor == "sensor":
+        return src.config.predictor.sensor
+    return None
+
+
+__all__ = ["KITTI_MAX_LENGTH", "METHODS", "PROTOCOLS", "SETTINGS", "Source", "Unit", "parse_methods",
+           "parse_sequences", "plan_units", "protocol_of"]

@@ -1,0 +1,182 @@
+"""``frontend-eval run`` as a library call: plan, run (resuming), merge, and write the tables and plots."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..configio import to_dict
+from .execute import Context, run_unit
+from .plan import Source, Unit, plan_units
+from .store import RunStore
+
+
+@dataclass
+class SweepOptions:
+    """The command-line choices of a sweep (besides the sources)."""
+
+    settings: tuple[str, ...]
+    methods: tuple[str, ...]
+    protocol: str = "snippets"
+    snippet_length: int | None = None
+    workers: int = 1
+    device: str = "cpu"
+    quiet: bool = False
+
+
+def resolved_config(sources: list[Source], opts: SweepOptions) -> str:
+    """config.yaml of a run: the options and, per source, its folder, predictor and full configuration."""
+    doc = {
+        "options": {"settings": list(opts.settings), "methods": list(opts.methods), "protocol": opts.protocol,
+                    "snippet_length": opts.snippet_length},
+        "sources": [{"root": str(Path(s.root).resolve()), "kind": s.kind, "label": s.label, "predictor": s.predictor,
+                     "sequences": list(s.sequences), "config": to_dict(s.config)} for s in sources],
+    }
+    return "# frontend-eval run: the resolved configuration (a --resume must match it)\n" + yaml.safe_dump(
+        doc, sort_keys=False)
+
+
+def versions(device: str) -> dict:
+    """Package versions, the git commit of the code, the device and the native kernels' status."""
+    import cv2
+    import evo
+    import matplotlib
+    import numpy
+    import pandas
+    import torch
+
+    from .. import __version__, native
+
+    commit = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, text=True,
+                                capture_output=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"frontend_eval": __version__, "git_commit": commit, "python": sys.version.split()[0],
+            "platform": platform.platform(), "torch": torch.__version__, "numpy": numpy.__version__,
+            "opencv": cv2.__version__, "pandas": pandas.__version__, "evo": getattr(evo, "__version__", None),
+            "matplotlib": matplotlib.__version__, "device": device, "torch_threads": torch.get_num_threads(),
+            "native_kernels": native.status()}
+
+
+_CTX: Context | None = None
+
+
+def _init_worker(sources, device, run_dir, threads):
+    """A worker process: its own torch thread share and its own opened datasets."""
+    import torch
+
+    from ..runtime import keep_freed_memory_for_reuse
+
+    global _CTX
+    torch.set_num_threads(max(1, threads))
+    keep_freed_memory_for_reuse()
+    _CTX = Context(sources, device, run_dir)
+
+
+def _work(unit: Unit, want_figure: bool):
+    return run_unit(_CTX, unit, want_figure)
+
+
+def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume: bool = False, echo=None):
+    """Run every unit not done yet in ``out``, saving each as it finishes; merge; write tables and plots.
+    -> (snippets DataFrame, segmentation DataFrame, units run now)."""
+    import torch
+    from tqdm import tqdm
+
+    units = plan_units(sources, list(opts.settings), list(opts.methods), opts.protocol, opts.snippet_length)
+    store = RunStore(out, resolved_config(sources, opts), versions(opts.device), resume)
+    todo = [u for u in units if not store.done(u)]
+    fig_file = store.out / "figures" / "outlier_mask.npz"
+    figure_unit = None if fig_file.is_file() else next(
+        (u for u in todo if u.method == "frontend" and u.setting == "full" and u.protocol != "sequence"), None)
+    n_snippets = sum(len(u.starts) for u in todo)
+    if echo and len(todo) < len(units):
+        echo(f"resuming: {len(units) - len(todo)} of {len(units)} batches already done")
+    bar = tqdm(total=n_snippets, unit="snippet", disable=opts.quiet, desc="sweep", dynamic_ncols=True,
+               file=sys.stderr)
+    try:
+        if opts.workers <= 1 or len(todo) <= 1:
+            ctx = Context(sources, opts.device, store.out)
+            for u in todo:
+                store.save(run_unit(ctx, u, want_figure=u is figure_unit))
+                bar.update(len(u.starts))
+        else:
+            import multiprocessing
+
+            threads = max(1, torch.get_num_threads() // opts.workers)
+            with ProcessPoolExecutor(opts.workers, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_init_worker,
+                                     initargs=(sources, opts.device, store.out, threads)) as pool:
+                futures = {pool.submit(_work, u, u is figure_unit): u for u in todo}
+                for f in as_completed(futures):
+                    store.save(f.result())
+                    bar.update(len(futures[f].starts))
+    finally:
+        bar.close()
+        snip, seg = store.merge()  # whatever finished, also when interrupted
+    write_reports(store.out, snip, seg)
+    return snip, seg, len(todo)
+
+
+def write_reports(run: Path, snip, seg) -> dict:
+    """Tables (Markdown, LaTeX, CSV) and plots of a run, from its rows: -> the tables' paths."""
+    from ..reporting import plots, tables
+
+    run = Path(run)
+    paths = tables.write_tables(snip, seg, run / "tables")
+    fig = run / "figures"
+    fig.mkdir(parents=True, exist_ok=True)
+    for proto, metric in (("kitti_snippets", "zhou_ate"), ("scannet_snippets", "sim3_ate")):
+        if (snip["protocol"] == proto).any():
+            plots.plot_ate_distribution(snip, fig / f"ate_{proto}.png", protocol=proto, metric=metric)
+    mask = fig / "outlier_mask.npz"
+    if mask.is_file():
+        with np.load(mask) as z:
+            d = {k: z[k] for k in z.files}
+        plots.plot_outlier_mask(d["image"], d["prior_mask"], d["inlier_prob"], fig / "outlier_mask.png",
+                                title=f"{d['sequence']} frame {int(d['frame'])}")
+    _sequence_plots(run, snip, fig)
+    return paths
+
+
+def _sequence_plots(run: Path, snip, fig: Path) -> None:
+    """Trajectory plot per whole-sequence run (all settings against the ground truth) and the point cloud image."""
+    from ..reporting import plots
+    from ..reporting.pointcloud import read_ply
+    from ..trajectory_io import read_tum_trajectory
+
+    seq_rows = snip[snip["protocol"] == "sequence"]
+    for (dataset, sequence), grp in seq_rows.groupby(["dataset", "sequence"]):
+        base = run / "trajectories" / "sequence" / _safe_name(dataset) / _safe_name(sequence)
+        gt_file = base / "gt" / "000000.txt"
+        if not gt_file.is_file():
+            continue
+        _, gt = read_tum_trajectory(gt_file)
+        est = {}
+        for _, r in grp.iterrows():
+            f = base / f"frontend-{r['setting']}" / "000000.txt"
+            if f.is_file():
+                est[r["setting"]] = read_tum_trajectory(f)[1]
+        plots.plot_trajectories(gt, est, fig / f"trajectory_{_safe_name(sequence)}.png", title=str(sequence))
+        for setting in ("full", *grp["setting"]):
+            ply = run / "sequences" / _safe_name(dataset) / sequence / setting / "pointcloud.ply"
+            if ply.is_file():
+                cloud = read_ply(ply)
+                plots.render_point_cloud(cloud["points"], cloud["colors"],
+                                         fig / f"pointcloud_{_safe_name(sequence)}_{setting}.png")
+                break
+
+
+def _safe_name(x) -> str:
+    from .plan import _safe
+
+    return _safe(str(x))
