@@ -338,3 +338,15 @@ def test_pipeline_is_independent_of_threads(tmp_path):
         np.testing.assert_array_equal(x.T_c0_c, y.T_c0_c)
         np.testing.assert_array_equal(x.keyframes[0].mu, y.keyframes[0].mu)
         np.testing.assert_array_equal(x.keyframes[0].inlier_prob, y.keyframes[0].inlier_prob)
+
+
+def test_argmax_classes_matches_torch():
+    """Keyframe labels: the first class of highest probability, ties included (as torch's max(0).indices)."""
+    g = torch.Generator().manual_seed(1)
+    p = torch.rand(19, 40, 50, generator=g)
+    p[:, :5] = 0.25  # ties between all classes: class 0
+    p[3, 5:8] = p[7, 5:8] = 2.0  # a tie between 3 and 7: class 3
+    ref = p.max(0).indices.to(torch.uint8).numpy()
+    out = native.argmax_classes(p)
+    np.testing.assert_array_equal(out, ref)
+    assert (out[:5] == 0).all() and (out[5:8] == 3).all()

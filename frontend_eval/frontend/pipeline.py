@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from .. import geometry as G
+from .. import native
 from ..datasets.base import Sequence
 from ..errors import DataError
 from ..predictors.base import Prediction, Predictor
@@ -105,8 +106,10 @@ def check_prediction(pred: Prediction, seq: Sequence, indices: list[int], predic
         raise DataError(seq.root, f"predictor {predictor_name} returned {tuple(pred.inv_depth.shape[1:])} for frame "
                                   f"{indices[0]}, expected the working resolution {(H, W)}")
     inv, inl = pred.inv_depth, pred.inlier_prob
-    bad = ~torch.isfinite(inv) | (inv <= 0) | ~torch.isfinite(inl) | (inl < 0) | (inl > 1)
-    counts = [int(c) for c in bad.flatten(1).sum(1)]
+    a, m = inv.detach().cpu().numpy(), inl.detach().cpu().numpy()  # numpy: torch's bool ops are slow on the CPU
+    with np.errstate(invalid="ignore"):
+        bad_np = ~np.isfinite(a) | (a <= 0) | ~np.isfinite(m) | (m < 0) | (m > 1)
+    counts = [int(c) for c in bad_np.reshape(len(bad_np), -1).sum(1)]
     if not any(counts):
         return pred, counts
     if policy == "error":
@@ -114,6 +117,7 @@ def check_prediction(pred: Prediction, seq: Sequence, indices: list[int], predic
         raise DataError(seq.root, f"predictor {predictor_name} gave {counts[b]} pixels of frame {indices[b]} with "
                                   "non-finite or non-positive inverse depth or a mask outside [0, 1] (set "
                                   "frontend.invalid_prediction: mask to mask them out instead)")
+    bad = torch.from_numpy(bad_np).to(inv.device)
     inv = torch.where(bad, torch.zeros_like(inv), inv)
     inl = torch.where(bad, torch.zeros_like(inl), inl)
     return Prediction(inv, inl, pred.class_probs), counts
@@ -166,8 +170,23 @@ def _take(state: DepthState, new: DepthState, sel: Tensor) -> DepthState:
 
 
 def _argmax_labels(probs: Tensor | None, b: int) -> np.ndarray | None:
+    """Labels of element b's class probabilities (C,H,W): the first class of highest probability, uint8 (H,W)."""
+    if probs is None:
+        return None
+    if native.usable(probs):
+        return native.argmax_classes(probs[b])
     # max(0).indices: the first maximal class like argmax(0), ~5x faster over the class dimension on the CPU
-    return None if probs is None else probs[b].max(0).indices.to(torch.uint8).cpu().numpy()
+    return probs[b].max(0).indices.to(torch.uint8).cpu().numpy()
+
+
+def _median_depth(mu: np.ndarray) -> float:
+    """The lower median (as torch.median) of the depth 1/μ over the pixels with finite μ > 0; 1 where none."""
+    v = mu[np.isfinite(mu) & (mu > 0)]
+    if v.size == 0:
+        return 1.0
+    d = np.float32(1.0) / v
+    k = (d.size - 1) // 2
+    return float(np.partition(d, k)[k])
 
 
 def _forward_guesses(T_init: Tensor, mu: Tensor, fractions) -> Tensor | None:
@@ -176,9 +195,7 @@ def _forward_guesses(T_init: Tensor, mu: Tensor, fractions) -> Tensor | None:
     multiple motion guesses; a forward-moving camera is otherwise often caught in a local minimum): -> (C,B,4,4)."""
     if not fractions:
         return None
-    B = mu.shape[0]
-    ok = (mu > 0) & torch.isfinite(mu)
-    med = torch.stack([(1.0 / mu[b][ok[b]]).median() if bool(ok[b].any()) else mu.new_tensor(1.0) for b in range(B)])
+    med = mu.new_tensor([_median_depth(m) for m in mu.detach().cpu().numpy()])
     guesses = []
     for f in fractions:
         T = T_init.clone()

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["align", "available", "depth_search", "disabled", "lib", "posterior", "pyramid", "status", "tau2", "threads",
+__all__ = ["align", "argmax_classes", "available", "depth_search", "disabled", "lib", "posterior", "pyramid", "status", "tau2", "threads",
            "track_level", "usable"]
 
 _SOURCE = Path(__file__).with_name("kernels.c")
@@ -101,6 +101,8 @@ def _declare(lib) -> None:
     lib.fe_tau2.argtypes = [c_int, c_int, c_int, p, p, p, p, c_double, c_double, c_double, p]
     lib.fe_align.restype = c_int
     lib.fe_align.argtypes = [c_int, c_int, c_int, c_int, c_int, p, p, p, p, p, p, p, p, c_int, p, p, p, p, p]
+    lib.fe_argmax_classes.restype = c_int
+    lib.fe_argmax_classes.argtypes = [c_int, ctypes.c_size_t, p, p, p]
     lib.fe_posterior.restype = c_int
     lib.fe_posterior.argtypes = [ctypes.c_size_t, p, p, p, p, p, p, p, p, c_double, c_int, c_double, c_double, c_int,
                                  p, p, p, p]
@@ -268,6 +270,19 @@ def depth_search(I_kf, I_f, mu, sigma, ab: np.ndarray, Mg: np.ndarray, ktg: np.n
     if rc != 0:
         raise MemoryError("fe_depth_search: could not allocate its buffers")
     return meas, has.bool(), ncc, tau2, failed.bool()
+
+
+def argmax_classes(probs) -> np.ndarray:
+    """Labels of class scores (C,H,W) float32 CPU (C <= 256): the first class of highest score per pixel, uint8
+    (H,W) numpy (kernels.c, fe_argmax_classes)."""
+    x = _f32(probs)
+    C = x.shape[0]
+    if C > 256:
+        raise ValueError(f"argmax_classes: {C} classes do not fit uint8 labels")
+    best = np.empty(x[0].numel(), dtype=np.float32)
+    out = np.empty(tuple(x.shape[1:]), dtype=np.uint8)
+    lib().fe_argmax_classes(C, best.size, _ptr(x), _ptr(best), _ptr(out))
+    return out
 
 
 def posterior(mu, sigma2, alpha, beta, x, tau2, has, failed, z_range: float, penalty: bool, min_sigma2: float,

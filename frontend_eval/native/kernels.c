@@ -1341,3 +1341,24 @@ int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, con
     }
     return 0;
 }
+
+/* ---------------------------------------------------------------------------------------------------------------
+   Class labels of a (C, N) score map: the first class of highest score per pixel (pipeline._argmax_labels,
+   torch's max(0).indices), as uint8. A NaN score never wins (torch would pick it; class scores are finite). */
+
+int fe_argmax_classes(int C, size_t N, const float *p, float *best, unsigned char *out)
+{
+    memcpy(best, p, sizeof(float) * N);
+    memset(out, 0, N);
+    for (int c = 1; c < C; ++c) {
+        const float *pc = p + (size_t)c * N;
+        const unsigned char cc = (unsigned char)c;
+#pragma GCC ivdep
+        for (size_t k = 0; k < N; ++k) {
+            const int upd = pc[k] > best[k];
+            best[k] = upd ? pc[k] : best[k];
+            out[k] = upd ? cc : out[k];
+        }
+    }
+    return 0;
+}

@@ -57,6 +57,43 @@ class CachedPredictions(Predictor):
         return out
 
 
+class CachedFrames:
+    """A Sequence whose gray images and ground-truth labels are remembered (least recently used out, ``capacity``
+    frames): the settings of a sweep run the same snippets one after the other, so each frame is decoded once.
+    Everything else is the wrapped sequence's."""
+
+    def __init__(self, inner, capacity: int = 64):
+        self.inner = inner
+        self.capacity = int(capacity)
+        self._gray: OrderedDict = OrderedDict()
+        self._labels: OrderedDict = OrderedDict()
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def __getitem__(self, i):
+        return self.inner[i]
+
+    def _remember(self, cache: OrderedDict, key, make):
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        cache[key] = value = make()
+        if len(cache) > self.capacity:
+            cache.popitem(last=False)
+        return value
+
+    def gray(self, i: int):
+        return self._remember(self._gray, int(i), lambda: self.inner.gray(int(i)))
+
+    def labels(self, i: int):
+        """The ground-truth class map of frame i (None where the dataset has none)."""
+        return self._remember(self._labels, int(i), lambda: self.inner[int(i)].semantics)
+
+
 class Context:
     """Opened datasets, sequences and predictors of one process, reused across units."""
 
@@ -77,7 +114,7 @@ class Context:
                 seq0 = self.sequence(si, name)
                 images = getattr(seq0, "images", None)
                 size = image_size(images[0]) if images else (seq0.height, seq0.width)
-            self._seqs[key] = open_dataset(src.root, kind=src.kind, size=size).sequence(name)
+            self._seqs[key] = CachedFrames(open_dataset(src.root, kind=src.kind, size=size).sequence(name))
         return self._seqs[key]
 
     def predictor(self, si: int, name: str):
@@ -91,13 +128,13 @@ class Context:
         return self._predictors[key]
 
 
-def _gt_labels(seq, indices) -> dict[int, np.ndarray]:
+def _gt_labels(seq: CachedFrames, indices) -> dict[int, np.ndarray]:
     """Ground-truth class maps of the given frames (empty when the sequence has none)."""
     if not getattr(seq, "has_semantics", False) or seq.class_names is None:
         return {}
     out = {}
     for i in indices:
-        sem = seq[int(i)].semantics
+        sem = seq.labels(int(i))
         if sem is not None:
             out[int(i)] = sem
     return out
