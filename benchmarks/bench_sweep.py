@@ -6,7 +6,8 @@ its 1587 five-frame snippets under the five settings, through ``frontend_eval.sw
 
 The street is rendered once into the cache folder (not timed; its render time is printed when it happens).
 Target: under 15 minutes on 2 cores. With --json: {"frames", "snippets", "settings", "seconds", "minutes",
-"snippets_per_second", "frames_per_second", "workers", "threads", "peak_rss_mb", "failed"}.
+"snippets_per_second", "frames_per_second", "workers", "threads", "peak_rss_mb" (this process),
+"peak_rss_worker_mb" (the largest worker process), "failed"}.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ def main() -> None:
            "seconds": seconds, "minutes": seconds / 60, "snippets_per_second": n / seconds,
            "frames_per_second": 4 * n / seconds, "workers": args.workers, "threads": args.threads,
            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+           "peak_rss_worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
            "failed": int(snip["failed"].sum()), "methods": args.methods}
     if args.json:
         print(json.dumps(out, indent=2))
@@ -72,7 +74,7 @@ def main() -> None:
     print(f"sweep of {out['snippets']} five-frame snippets x {len(SETTINGS)} settings ({args.frames}-frame street, "
           f"{args.methods}, {args.workers} worker(s), {args.threads} threads): {seconds / 60:.1f} min "
           f"({out['frames_per_second']:.0f} tracked frames/s, {out['failed']} failed snippets, peak RSS "
-          f"{out['peak_rss_mb']:.0f} MiB); target < 15 min")
+          f"{out['peak_rss_mb']:.0f} MiB, workers {out['peak_rss_worker_mb']:.0f} MiB); target < 15 min")
 
 
 if __name__ == "__main__":

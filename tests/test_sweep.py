@@ -185,3 +185,72 @@ def test_workers_give_the_same_rows(street, street_run, tmp_path):
     a = read_snippets(out / "snippets.csv").drop(columns="seconds")
     b = read_snippets(street_run[0] / "snippets.csv").drop(columns="seconds")
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_sequence_protocol(street, tmp_path):
+    """--protocol sequence: each sequence end to end, its sim(3) ATE recomputed with evo from the written
+    trajectory, t_rel undefined on a 24 m street (KITTI segments start at 100 m), the trajectory plot and the
+    rendered point cloud, and Table II from the whole-sequence rows."""
+    from frontend_eval.evaluation.ate import sim3_ate
+
+    out = tmp_path / "seq"
+    res = invoke("run", "--data", street, "--protocol", "sequence", "--settings", "full,none", "--quiet",
+                 "--out", out)
+    assert res.exit_code == 0, res.output
+    df = read_snippets(out / "snippets.csv")
+    assert len(df) == 2 and set(df.protocol) == {"sequence"} and (df.snippet_length == 24).all()
+    for _, r in df.iterrows():
+        base = out / "trajectories" / "sequence" / r.dataset / r.sequence
+        _, gt = read_tum_trajectory(base / "gt" / "000000.txt")
+        _, est = read_tum_trajectory(base / f"frontend-{r.setting}" / "000000.txt")
+        assert r.sim3_ate == pytest.approx(sim3_ate(gt, est).rmse, rel=1e-6)
+        assert np.isnan(r.t_rel)
+        assert (out / "sequences" / r.dataset / r.sequence / r.setting / "pointcloud.ply").is_file()
+    assert (out / "figures" / "trajectory_street_s4.png").is_file()
+    assert list((out / "figures").glob("pointcloud_street_s4_*.png"))
+    assert "whole-sequence" in (out / "tables" / "table2.md").read_text()
+
+
+def test_scannet_protocol_miou_from_the_counts(tmp_path_factory, tmp_path):
+    """Long snippets (here 10 frames) of a synthetic room: the ScanNet-style rows (aligned ATE, mIoU raw and
+    fused), and Table IV equal to the mIoU recomputed by hand from segmentation.csv's per-class counts."""
+    room = tmp_path_factory.mktemp("room")
+    generate("room", room, frames=20, seed=3)
+    out = tmp_path / "room"
+    res = invoke("run", "--data", room, "--snippet-length", 10, "--settings", "full", "--methods", "frontend",
+                 "--quiet", "--out", out)
+    assert res.exit_code == 0, res.output
+    df = read_snippets(out / "snippets.csv")
+    assert len(df) == 2 and set(df.protocol) == {"scannet_snippets"} and np.isfinite(df.sim3_ate).all()
+    seg = pd.read_csv(out / "segmentation.csv", dtype={"sequence": str})
+    for labels, col in (("raw", "miou_raw"), ("fused", "miou_fused")):
+        for start in (0, 10):
+            s = seg[(seg.labels == labels) & (seg.start == start)]
+            miou = np.mean(s.tp / (s.tp + s.fp + s.fn))
+            assert df[df.start == start][col].item() == pytest.approx(miou, rel=1e-9)
+        s = seg[seg.labels == labels].groupby("cls")[["tp", "fp", "fn"]].sum()
+        pct = 100 * np.mean(s.tp / (s.tp + s.fp + s.fn))
+        assert f"{pct:.2f}" in (out / "tables" / "table4.md").read_text()
+
+
+def test_embedded_default_prints_tables_i_to_iv(tmp_path, monkeypatch):
+    """`frontend-eval run` with no --data: renders the embedded sets into the cache (here shrunk to a few frames)
+    and prints Tables I-IV; a second run reuses the rendered sets."""
+    import frontend_eval.sweep.embedded as E
+
+    monkeypatch.setenv("FRONTEND_EVAL_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(E, "STREET", (("street", 1, 6, (256, 832)),))
+    monkeypatch.setattr(E, "ROOM", (("room", 1, 31, None),))
+    monkeypatch.chdir(tmp_path)
+    res = invoke("run", "--quiet")
+    assert res.exit_code == 0, res.output
+    for title in ("Table I:", "Table II:", "Table III:", "Table IV:"):
+        assert title in res.output
+    assert "ORB (short, measured)" in res.output
+    df = read_snippets(tmp_path / "runs" / "embedded" / "snippets.csv")
+    assert set(df.protocol) == {"kitti_snippets", "scannet_snippets"}
+    assert len(df) == 2 * 6 + 1 * 6  # street: 2 snippets x (5 settings + ORB); room: 1 snippet x (5 + ORB)
+    stamp = (tmp_path / "cache" / "embedded" / f"v{E.VERSION}" / "street" / ".complete").stat().st_mtime
+    res = invoke("run", "--quiet", "--settings", "full", "--methods", "frontend", "--out", tmp_path / "again")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "cache" / "embedded" / f"v{E.VERSION}" / "street" / ".complete").stat().st_mtime == stamp

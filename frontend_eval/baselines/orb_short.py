@@ -359,7 +359,7 @@ def initialise(f0: Features, f1: Features, K: np.ndarray, params: OrbShortParams
     sel = np.flatnonzero(np.ravel(mask) > 0)  # every inlier: triangulate() applies its own cheirality test
     flow = rotation_only_flow(K, p0[sel], p1[sel])
     if flow < params.min_flow_px:
-        raise _Failure(f"frame {k}: its {len(sel)} essential-matrix inliers move only {flow:.2f} px (90th percentile) "
+        raise _NoParallax(f"frame {k}: its {len(sel)} essential-matrix inliers move only {flow:.2f} px (90th percentile) "
                        f"beyond a pure rotation (need {params.min_flow_px:g}): frames 0 and {k} differ by a rotation "
                        "alone, translation and structure are undetermined")
     X, keep, parallax = triangulate(K, R, t, p0[sel], p1[sel], params)

@@ -10,10 +10,12 @@ import tempfile
 from pathlib import Path
 
 #: Bump when the sets below change (a new folder is rendered; old ones are left for the user to delete).
-VERSION = 1
-#: (scene, seed, frames) per set.
-STREET = (("street", 1, 60), ("street", 2, 60))
-ROOM = (("room", 1, 90), ("room", 2, 90))
+VERSION = 2
+#: (scene, seed, frames, (height, width) or None for the scene's default) per set. The streets are rendered at twice
+#: the front-end's 128x416, as KITTI's images are larger than the CNN's input: the front-end reads them at 128x416
+#: and orb_short at their own size (ORB at 128x416 loses most of its features).
+STREET = (("street", 1, 60, (256, 832)), ("street", 2, 60, (256, 832)))
+ROOM = (("room", 1, 90, None), ("room", 2, 90, None))
 
 
 def cache_root() -> Path:
@@ -44,8 +46,9 @@ def ensure_embedded(echo=None) -> dict[str, Path]:
             root.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=root))
             try:
-                for scene, seed, frames in specs:
-                    generate(scene, tmp, frames=frames, seed=seed)
+                for scene, seed, frames, size in specs:
+                    h, w = size or (None, None)
+                    generate(scene, tmp, frames=frames, seed=seed, height=h, width=w)
                 (tmp / ".complete").write_text("ok\n")
                 if target.exists():  # an incomplete earlier attempt
                     shutil.rmtree(target, ignore_errors=True)

@@ -35,7 +35,7 @@ class CachedPredictions(Predictor):
     sweep runs the same snippets, so each keyframe is predicted once, not once per setting. Sound because every
     predictor here is a function of (sequence, frame) (the simulated one is seeded by both)."""
 
-    def __init__(self, inner: Predictor, capacity: int = 96):
+    def __init__(self, inner: Predictor, capacity: int = 48):
         self.inner = inner
         self.name = inner.name
         self.needs_ground_truth = inner.needs_ground_truth

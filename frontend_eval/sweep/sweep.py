@@ -137,7 +137,7 @@ def write_reports(run: Path, snip, seg) -> dict:
     fig.mkdir(parents=True, exist_ok=True)
     for proto, metric in (("kitti_snippets", "zhou_ate"), ("scannet_snippets", "sim3_ate")):
         if (snip["protocol"] == proto).any():
-            plots.plot_ate_distribution(snip, fig / f"ate_{proto}.png", protocol=proto, metric=metric)
+            plots.plot_ate_distribution(snip, fig / f"ate_{proto}.png", protocol=proto, metric=metric, log=True)
     mask = fig / "outlier_mask.npz"
     if mask.is_file():
         with np.load(mask) as z:
