@@ -222,6 +222,26 @@ static void parallel_rows(void *(*thread_fn)(void *), void *jobs, size_t job_siz
     }
 }
 
+/* Run worker(arg) on min(nthreads, n_items, 64) threads, the calling thread one of them: the workers share arg and
+   claim its items one at a time themselves. A thread that cannot be started leaves its share to the others. */
+static void run_workers(void *(*worker)(void *), void *arg, int nthreads, int n_items)
+{
+    if (nthreads > n_items)
+        nthreads = n_items;
+    if (nthreads > 64)
+        nthreads = 64;
+    if (nthreads < 1)
+        nthreads = 1;
+    pthread_t tid[64];
+    int started[64] = {0};
+    for (int t = 1; t < nthreads; ++t)
+        started[t] = pthread_create(&tid[t], NULL, worker, arg) == 0;
+    worker(arg);
+    for (int t = 1; t < nthreads; ++t)
+        if (started[t])
+            pthread_join(tid[t], NULL);
+}
+
 static void track_set_range(void *job, int row0, int row1)
 {
     ((track_job *)job)->row0 = row0;
@@ -643,15 +663,7 @@ int fe_depth_search(int B, int H, int W, int n_samples, const float *I_kf, const
         D.nthreads = nthreads;
         return dsearch_split(&D);
     }
-    const int T = nthreads < B ? nthreads : (B > 0 ? B : 1);
-    pthread_t tid[64];
-    int started[64] = {0};
-    for (int t = 1; t < T; ++t)
-        started[t] = pthread_create(&tid[t], NULL, dsearch_thread, &D) == 0;
-    dsearch_thread(&D);
-    for (int t = 1; t < T; ++t)
-        if (started[t])
-            pthread_join(tid[t], NULL);
+    run_workers(dsearch_thread, &D, nthreads, B);
     return D.next < B ? -1 : 0;
 }
 
@@ -1085,20 +1097,7 @@ int fe_align(int B, int C, int L, int n_multi, int lm, const int *dims, const ui
         ab_out[k] = NAN;
     for (size_t k = 0; k < (size_t)4 * B; ++k)
         stats[k] = NAN;
-    if (nthreads < 1)
-        nthreads = 1;
-    if (nthreads > B)
-        nthreads = B > 0 ? B : 1;
-    if (nthreads > 64)
-        nthreads = 64;
-    pthread_t tid[64];
-    int started[64] = {0};
-    for (int t = 1; t < nthreads; ++t)
-        started[t] = pthread_create(&tid[t], NULL, align_thread, &A) == 0;
-    align_thread(&A);
-    for (int t = 1; t < nthreads; ++t)
-        if (started[t])
-            pthread_join(tid[t], NULL);
+    run_workers(align_thread, &A, nthreads, B);
     return A.next < B ? -1 : 0; /* no thread had a buffer */
 }
 
@@ -1235,20 +1234,7 @@ int fe_pyramid(int B, int H, int W, int L, const uintptr_t *ptrs, const double *
                const float *Wt, int nthreads, double *stats)
 {
     pyramid_args A = {B, H, W, L, ptrs, cams, mu, Wt, stats, 0};
-    if (nthreads < 1)
-        nthreads = 1;
-    if (nthreads > B)
-        nthreads = B > 0 ? B : 1;
-    if (nthreads > 64)
-        nthreads = 64;
-    pthread_t tid[64];
-    int started[64] = {0};
-    for (int t = 1; t < nthreads; ++t)
-        started[t] = pthread_create(&tid[t], NULL, pyramid_thread, &A) == 0;
-    pyramid_thread(&A);
-    for (int t = 1; t < nthreads; ++t)
-        if (started[t])
-            pthread_join(tid[t], NULL);
+    run_workers(pyramid_thread, &A, nthreads, B);
     return A.next < B ? -1 : 0;
 }
 
