@@ -23,8 +23,7 @@ from pathlib import Path
 import torch
 
 from frontend_eval.config import load_config
-from frontend_eval.runtime import keep_freed_memory_for_reuse
-from frontend_eval.sweep.embedded import cache_root
+from frontend_eval.runtime import cache_root, keep_freed_memory_for_reuse
 from frontend_eval.sweep.plan import Source
 from frontend_eval.sweep.sweep import SweepOptions, run_sweep
 

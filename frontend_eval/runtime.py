@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import torch
 
 from .errors import ConfigError
@@ -52,3 +55,13 @@ def keep_freed_memory_for_reuse(mmap_threshold: int = 32 << 20, trim_threshold: 
     ok &= bool(mallopt(_M_TOP_PAD, 64 << 20))
     _MALLOC_TUNED = ok
     return ok
+
+
+def cache_root() -> Path:
+    """The tool's cache folder (built kernels, rendered embedded sets): $FRONTEND_EVAL_CACHE, else
+    $XDG_CACHE_HOME/frontend-eval, else ~/.cache/frontend-eval."""
+    root = os.environ.get("FRONTEND_EVAL_CACHE")
+    if root:
+        return Path(root)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return Path(xdg or Path.home() / ".cache") / "frontend-eval"

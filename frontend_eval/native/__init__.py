@@ -44,12 +44,10 @@ _disabled_depth = 0
 
 
 def cache_dir() -> Path:
-    """Where built kernels are kept: $FRONTEND_EVAL_CACHE, else $XDG_CACHE_HOME/frontend-eval, else ~/.cache/…"""
-    root = os.environ.get("FRONTEND_EVAL_CACHE")
-    if root:
-        return Path(root) / "native"
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return Path(xdg or Path.home() / ".cache") / "frontend-eval" / "native"
+    """Where built kernels are kept: runtime.cache_root()/native ($FRONTEND_EVAL_CACHE, $XDG_CACHE_HOME, ~/.cache)."""
+    from ..runtime import cache_root
+
+    return cache_root() / "native"
 
 
 def _compiler() -> str | None:

@@ -9,6 +9,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from ..runtime import cache_root
+
 #: Bump when the sets below change (a new folder is rendered; old ones are left for the user to delete).
 VERSION = 2
 #: (scene, seed, frames, (height, width) or None for the scene's default) per set. The streets are rendered at twice
@@ -16,15 +18,6 @@ VERSION = 2
 #: and orb_short at their own size (ORB at 128x416 loses most of its features).
 STREET = (("street", 1, 60, (256, 832)), ("street", 2, 60, (256, 832)))
 ROOM = (("room", 1, 90, None), ("room", 2, 90, None))
-
-
-def cache_root() -> Path:
-    """$FRONTEND_EVAL_CACHE, else $XDG_CACHE_HOME/frontend-eval, else ~/.cache/frontend-eval."""
-    root = os.environ.get("FRONTEND_EVAL_CACHE")
-    if root:
-        return Path(root)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return Path(xdg or Path.home() / ".cache") / "frontend-eval"
 
 
 def embedded_root() -> Path:

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..datasets import open_dataset
 from ..datasets.base import image_size
+from ..evaluation.snippets import relative_poses
 from ..frontend.pipeline import run_snippets
 from ..frontend.settings import get_setting
 from ..predictors.base import Predictor
@@ -140,9 +141,24 @@ def _gt_labels(seq: CachedFrames, indices) -> dict[int, np.ndarray]:
     return out
 
 
-def _base_row(unit: Unit, start: int) -> dict:
-    return {"protocol": unit.protocol, "dataset": unit.dataset, "sequence": unit.sequence,
-            "snippet_length": unit.length, "start": int(start), "method": unit.method, "setting": unit.setting}
+_NAN_METRICS = dict.fromkeys(("zhou_ate", "zhou_ate_rmse", "sim3_ate", "valid_ratio", "miou_raw", "miou_fused",
+                              "t_rel", "r_rel"), float("nan"))
+
+
+def _row(unit: Unit, start: int, **values) -> dict:
+    """One row of snippets.csv in COLUMNS order: the unit's keys, ``values``, NaN for the metrics not given."""
+    row = {"protocol": unit.protocol, "dataset": unit.dataset, "sequence": unit.sequence,
+           "snippet_length": unit.length, "start": int(start), "method": unit.method, "setting": unit.setting,
+           **_NAN_METRICS, **values}
+    return {k: row[k] for k in COLUMNS}
+
+
+def _gt(seq, w):
+    """(ground truth camera-to-world, the same relative to the first frame) of frames w, or (None, None)."""
+    if seq.poses is None:
+        return None, None
+    gt = seq.poses[w]
+    return gt, relative_poses(gt)
 
 
 def run_unit(ctx: Context, unit: Unit, want_figure: bool = False) -> UnitResult:
@@ -168,22 +184,20 @@ def _run_frontend(ctx: Context, unit: Unit, want_figure: bool) -> UnitResult:
     n_classes = len(seq.class_names) if seq.class_names else 0
     figure = None
     for w, res in zip(windows, results):
-        gt = seq.poses[w] if seq.poses is not None else None
+        gt, gt_rel = _gt(seq, w)
         err = trajectory_errors(gt, res.T_c0_c)
-        row = _base_row(unit, w[0])
         cms = keyframe_confusions(res.keyframes, _gt_labels(seq, [k.index for k in res.keyframes]), n_classes) \
             if n_classes else None
-        reason = res.failure_reason
-        row.update(zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"], sim3_ate=err["sim3_ate"],
+        row = _row(unit, w[0], zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"], sim3_ate=err["sim3_ate"],
                    valid_ratio=float(np.mean(res.valid_ratio[1:])) if len(w) > 1 else 1.0,
-                   keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=reason,
+                   keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=res.failure_reason,
                    seconds=seconds, miou_raw=miou_of(cms[0] if cms else None),
-                   miou_fused=miou_of(cms[1] if cms else None), t_rel=float("nan"), r_rel=float("nan"))
-        rows.append({k: row[k] for k in COLUMNS})
+                   miou_fused=miou_of(cms[1] if cms else None))
+        rows.append(row)
         if cms:
             base = {k: row[k] for k in ("protocol", "sequence", "start", "method", "setting")}
             seg_rows += confusion_rows(cms[0], "raw", base) + confusion_rows(cms[1], "fused", base)
-        traj[int(w[0])] = (seq.timestamps[w], res.T_c0_c, None if gt is None else np.linalg.inv(gt[0])[None] @ gt)
+        traj[int(w[0])] = (seq.timestamps[w], res.T_c0_c, gt_rel)
         if want_figure and figure is None and res.keyframes and res.keyframes[0].inlier_prob is not None:
             kf = res.keyframes[0]
             figure = {"image": seq[kf.index].color, "prior_mask": kf.prior_inlier_prob,
@@ -199,17 +213,12 @@ def _run_orb(ctx: Context, unit: Unit) -> UnitResult:
     for s in unit.starts:
         w = np.arange(s, s + unit.length)
         res = orb_short([seq.gray(int(i)) for i in w], seq.K)
-        gt = seq.poses[w] if seq.poses is not None else None
-        err = trajectory_errors(gt, res.T_c0_c) if not res.failed else trajectory_errors(None, res.T_c0_c)
-        if res.failed:
-            err = {k: float("nan") for k in ("zhou_ate", "zhou_ate_rmse", "sim3_ate")}
-        row = _base_row(unit, s)
-        row.update(zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"], sim3_ate=err["sim3_ate"],
-                   valid_ratio=float("nan"), keyframes=0, failed=bool(res.failed), reason=res.reason,
-                   seconds=float(res.seconds), miou_raw=float("nan"), miou_fused=float("nan"), t_rel=float("nan"),
-                   r_rel=float("nan"))
-        rows.append({k: row[k] for k in COLUMNS})
-        traj[int(s)] = (seq.timestamps[w], res.T_c0_c, None if gt is None else np.linalg.inv(gt[0])[None] @ gt)
+        gt, gt_rel = _gt(seq, w)
+        err = trajectory_errors(None if res.failed else gt, res.T_c0_c)  # a failed snippet has no score
+        rows.append(_row(unit, s, zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"],
+                         sim3_ate=err["sim3_ate"], keyframes=0, failed=bool(res.failed), reason=res.reason,
+                         seconds=float(res.seconds)))
+        traj[int(s)] = (seq.timestamps[w], res.T_c0_c, gt_rel)
     return UnitResult(unit, rows, [], traj)
 
 
@@ -228,16 +237,13 @@ def _run_sequence(ctx: Context, unit: Unit) -> UnitResult:
                          out_dir, device=ctx.device)
     res = out.result
     w = res.indices
-    gt = seq.poses[w] if seq.poses is not None else None
+    gt, gt_rel = _gt(seq, w)
     err = trajectory_errors(gt, res.T_c0_c)
     t_rel = r_rel = float("nan")
     if gt is not None and np.isfinite(res.T_c0_c).all():
-        rel = kitti_t_rel_r_rel(np.linalg.inv(gt[0])[None] @ gt, res.T_c0_c)
+        rel = kitti_t_rel_r_rel(gt_rel, res.T_c0_c)
         t_rel, r_rel = float(rel.t_rel), float(rel.r_rel)
-    row = _base_row(unit, int(w[0]))
-    row.update(zhou_ate=float("nan"), zhou_ate_rmse=float("nan"), sim3_ate=err["sim3_ate"],
-               valid_ratio=float(np.mean(res.valid_ratio[1:])), keyframes=int(res.is_keyframe[1:].sum()),
-               failed=bool(res.failed), reason=res.failure_reason, seconds=float(out.summary["seconds"]),
-               miou_raw=float("nan"), miou_fused=float("nan"), t_rel=t_rel, r_rel=r_rel)
-    traj = {int(w[0]): (seq.timestamps[w], res.T_c0_c, None if gt is None else np.linalg.inv(gt[0])[None] @ gt)}
-    return UnitResult(unit, [{k: row[k] for k in COLUMNS}], [], traj)
+    row = _row(unit, int(w[0]), sim3_ate=err["sim3_ate"], valid_ratio=float(np.mean(res.valid_ratio[1:])),
+               keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=res.failure_reason,
+               seconds=float(out.summary["seconds"]), t_rel=t_rel, r_rel=r_rel)
+    return UnitResult(unit, [row], [], {int(w[0]): (seq.timestamps[w], res.T_c0_c, gt_rel)})

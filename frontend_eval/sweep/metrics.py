@@ -10,6 +10,7 @@ import numpy as np
 
 from ..evaluation.ate import relative_positions, sim3_ate, zhou_ate, zhou_ate_rmse
 from ..evaluation.segmentation import ConfusionMatrix
+from ..evaluation.snippets import relative_poses
 
 #: Columns of snippets.csv, in order.
 COLUMNS = ("protocol", "dataset", "sequence", "snippet_length", "start", "method", "setting", "zhou_ate",
@@ -35,8 +36,7 @@ def trajectory_errors(gt_T_w_c: np.ndarray | None, est_T_c0_c: np.ndarray) -> di
     p = relative_positions(est)
     out["zhou_ate"] = float(zhou_ate(g, p))
     out["zhou_ate_rmse"] = float(zhou_ate_rmse(g, p))
-    gt_rel = np.linalg.inv(gt_T_w_c[0])[None] @ gt_T_w_c
-    r = sim3_ate(gt_rel, est)
+    r = sim3_ate(relative_poses(gt_T_w_c), est)
     if r.ok:
         out["sim3_ate"] = float(r.rmse)
     else:

@@ -14,7 +14,7 @@ import yaml
 
 from ..configio import to_dict
 from .execute import Context, run_unit
-from .plan import Source, Unit, plan_units
+from .plan import Source, Unit, _safe, plan_units
 from .store import RunStore
 
 
@@ -156,7 +156,7 @@ def _sequence_plots(run: Path, snip, fig: Path) -> None:
 
     seq_rows = snip[snip["protocol"] == "sequence"]
     for (dataset, sequence), grp in seq_rows.groupby(["dataset", "sequence"]):
-        base = run / "trajectories" / "sequence" / _safe_name(dataset) / _safe_name(sequence)
+        base = run / "trajectories" / "sequence" / _safe(dataset) / _safe(sequence)
         gt_file = base / "gt" / "000000.txt"
         if not gt_file.is_file():
             continue
@@ -166,17 +166,11 @@ def _sequence_plots(run: Path, snip, fig: Path) -> None:
             f = base / f"frontend-{r['setting']}" / "000000.txt"
             if f.is_file():
                 est[r["setting"]] = read_tum_trajectory(f)[1]
-        plots.plot_trajectories(gt, est, fig / f"trajectory_{_safe_name(sequence)}.png", title=str(sequence))
+        plots.plot_trajectories(gt, est, fig / f"trajectory_{_safe(sequence)}.png", title=str(sequence))
         for setting in ("full", *grp["setting"]):
-            ply = run / "sequences" / _safe_name(dataset) / sequence / setting / "pointcloud.ply"
+            ply = run / "sequences" / _safe(dataset) / sequence / setting / "pointcloud.ply"
             if ply.is_file():
                 cloud = read_ply(ply)
                 plots.render_point_cloud(cloud["points"], cloud["colors"],
-                                         fig / f"pointcloud_{_safe_name(sequence)}_{setting}.png")
+                                         fig / f"pointcloud_{_safe(sequence)}_{setting}.png")
                 break
-
-
-def _safe_name(x) -> str:
-    from .plan import _safe
-
-    return _safe(str(x))
