@@ -10,9 +10,11 @@ from frontend_eval import __version__
 
 from .evaluate_cmd import evaluate
 from .info_cmd import info
+from .predict_cmd import predict
 from .run_cmd import compare, run, table
 from .synth_cmd import synth
 from .track_cmd import track
+from .train_cmd import train
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -34,6 +36,8 @@ main.add_command(track)
 main.add_command(run)
 main.add_command(table)
 main.add_command(compare)
+main.add_command(train)
+main.add_command(predict)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

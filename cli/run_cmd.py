@@ -24,7 +24,8 @@ ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
               help="frontend and/or orb_short, comma-separated [default: frontend,orb_short; frontend for "
                    "--protocol sequence].")
 @click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
-              help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor).")
+              help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
+                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module).")
 @click.option("--snippet-length", type=click.IntRange(min=2), default=None,
               help="Frames per snippet (default: the config's; 5 = KITTI protocol, 30 = ScanNet protocol).")
 @click.option("--protocol", type=click.Choice(["snippets", "sequence"]), default="snippets", show_default=True,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import click
 
 from .common import handle_errors
@@ -13,7 +15,8 @@ from .common import handle_errors
 @click.option("--setting", default="full", show_default=True,
               help="Ablation: full (O.M.+P.U.+D.W.), om_dw, pu_dw, om_pu or none.")
 @click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
-              help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor).")
+              help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
+                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module).")
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name (kitti, scannet, synthetic); default by dataset kind.")
 @click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
@@ -55,8 +58,13 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
             raise click.UsageError(f"{root} holds {len(names)} sequences ({', '.join(names)}): choose one with --sequence")
         name = names[0]
     seq = dataset.sequence(name)
-    params = cfg.predictor.sensor if predictor_spec == "sensor" else cfg.predictor.simulated
-    predictor = make_predictor(predictor_spec, seq, params=params if predictor_spec in ("simulated", "sensor") else None)
+    params = None
+    if predictor_spec in ("simulated", "sensor"):
+        params = cfg.predictor.sensor if predictor_spec == "sensor" else cfg.predictor.simulated
+    elif predictor_spec.startswith("network:"):  # the network runs on --device unless the config names one
+        params = cfg.predictor.network
+        params = dataclasses.replace(params, device=params.device or str(dev))
+    predictor = make_predictor(predictor_spec, seq, params=params)
     click.echo(f"tracking {seq.name} ({len(seq)} frames, {seq.height}x{seq.width}) setting {setting_obj.name} "
                f"({setting_obj.label}), predictor {predictor.name}, device {dev}", err=True)
     out = track_sequence(seq, setting_obj, predictor, cfg, out_dir, start=start, frames=frames, device=dev)

@@ -50,7 +50,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
   semantics:  # Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion).
     min_inlier_prob: 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
   invalid_prediction: error  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -
-predictor:  # Error levels of the predictors that have any.
+predictor:  # Error levels of the predictors that have any, and the network predictor's options.
   simulated:  # Error levels of the simulated CNN; every one set to its 'perfect' value gives the ground truth back.
     seed: 0  # base seed; draws depend only on (seed, sequence name, frame index) inverse depth
     scale_sigma: 0.1  # std of the log of the per-keyframe global scale (log-normal), log units
@@ -85,7 +85,28 @@ predictor:  # Error levels of the predictors that have any.
     discontinuity_ratio: 1.15  # inverse-depth max/min over a 3x3 window that marks a discontinuity, ratio
     discontinuity_min_jump: 0.02  # and the least inverse-depth jump across it, 1/m
     empty_depth_m: 10.0  # depth given to a frame with no measurement at all, m
+  network:  # Options of the network predictor.
+    semantic: null  # semantic checkpoint / TorchScript module (None: no class probabilities)
+    batch_size: 8  # frames per batched forward pass, count
+    device: null  # cpu, cuda or cuda:N (None: the command's --device)
 evaluation:  # The snippet protocol.
   snippet_length: 5  # frames per snippet (KITTI odometry: 5, SfMLearner; ScanNet: 30), frames
   snippet_stride: null  # frames between snippet starts (None: 1 for L <= 5, else L, non-overlapping)
   batch_size: 16  # snippets run through the front-end in one batched call, count
+training:  # How `frontend-eval train` trains (the networks run at the dataset's working resolution).
+  width: 1.0  # DispNet / PoseNet channel multiplier (1.0 = SfMLearner's DispNetS; 0.125-0.25 trains on a CPU)
+  window: 3  # frames per training window: the centre one is the target, the others its sources (odd), frames
+  window_stride: 1  # frames between the frames of a window (1 = consecutive), frames
+  batch_size: 4  # windows (depth) or labelled frames (semantic) per optimiser step, count
+  learning_rate: 0.0002  # Adam step size (SfMLearner: 2e-4)
+  adam_beta1: 0.9  # Adam beta1 (SfMLearner: 0.9)
+  epochs: 10  # passes over the windows (the CLI's --epochs overrides), count
+  steps_per_epoch: 0  # optimiser steps per epoch (0 = one pass over all windows / labelled frames), count
+  mask_weight: 0.2  # cross-entropy of the mask toward all-ones, per scale; W < 1 only where sum_j e_j > this (SfMLearner's KITTI 0.2)
+  smooth_weight: 0.001  # edge-aware smoothness of mean-normalised inverse depth at scale 0, halved per scale
+  ssim_weight: 0.0  # share of (1-SSIM)/2 in the photometric error, the rest L1 (0 = SfMLearner, 0.85 = monodepth2)
+  translation_scale: 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn; see PoseNet)
+  rotation_scale: 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
+  flip: true  # augment by mirroring windows left-right with probability 0.5 (cx mirrored too)
+  seed: 0  # seeds the initial weights and the window order of every epoch
+  sample_frame: -1  # frame drawn in the per-epoch sample PNG (-1 = the middle frame of the first sequence)

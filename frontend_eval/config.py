@@ -1,4 +1,5 @@
-"""The tool's configuration: dataset, front-end (paper symbols), predictor error levels, evaluation protocol.
+"""The tool's configuration: dataset, front-end (paper symbols), predictor error levels, evaluation protocol,
+training of the CNNs.
 
 ``load_config(path)`` reads a YAML file over the defaults; an unknown key anywhere is rejected by its dotted name.
 ``configs/kitti.yaml``, ``configs/scannet.yaml`` and ``configs/synthetic.yaml`` hold the presets.
@@ -12,8 +13,10 @@ from pathlib import Path
 from .configio import dump_yaml, from_dict, load_yaml
 from .errors import ConfigError
 from .frontend.params import FrontendParams
+from .predictors.network import NetworkPredictorParams
 from .predictors.sensor import SensorPredictorParams
 from .predictors.simulated import SimulatedPredictorParams
+from .training.params import TrainingParams
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 PRESETS = ("kitti", "scannet", "synthetic")
@@ -30,10 +33,11 @@ class DatasetConfig:
 
 @dataclass(frozen=True)
 class PredictorConfig:
-    """Error levels of the predictors that have any."""
+    """Error levels of the predictors that have any, and the network predictor's options."""
 
     simulated: SimulatedPredictorParams = field(default_factory=SimulatedPredictorParams)
     sensor: SensorPredictorParams = field(default_factory=SensorPredictorParams)
+    network: NetworkPredictorParams = field(default_factory=NetworkPredictorParams)
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,7 @@ class Config:
     frontend: FrontendParams = field(default_factory=FrontendParams)
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    training: TrainingParams = field(default_factory=TrainingParams)
 
 
 def config_from_dict(data: dict, source: str = "config") -> Config:

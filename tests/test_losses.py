@@ -226,3 +226,4 @@ def test_gradients_flow_to_inv_depth_pose_and_mask():
     total.backward()
     for g in [pose.grad] + [x.grad for x in inv] + [m.grad for m in masks]:
         assert g is not None and torch.isfinite(g).all() and g.abs().sum() > 0
+

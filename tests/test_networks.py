@@ -385,4 +385,4 @@ def test_default_config():
         net = DispNet()
     expect = {"width": 1.0, "heads": {"disp": 1, "mask": 1}, "alpha": 10.0, "beta": 0.01, "feedback": "disp"}
     assert net.config == expect
-    assert PoseNet().config == {"n_sources": 2, "width": 1.0}
+    assert PoseNet().config == {"n_sources": 2, "width": 1.0, "translation_scale": 0.01, "rotation_scale": 0.01}

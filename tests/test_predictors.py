@@ -403,7 +403,7 @@ def test_make_predictor_specs(tmp_path, street):
     assert isinstance(make_predictor("simulated", street, {"seed": 2}), SimulatedPredictor)
     assert isinstance(make_predictor("sensor"), SensorPredictor)
     assert isinstance(make_predictor(f"files:{tmp_path}"), FilesPredictor)
-    with pytest.raises(ConfigError, match="not implemented yet.*CNN issue"):
+    with pytest.raises(DataError, match="model.ckpt: checkpoint file does not exist"):
         make_predictor("network:model.ckpt")
     with pytest.raises(ConfigError, match=r"unknown predictor 'magic'.*simulated.*files:DIR.*sensor"):
         make_predictor("magic")

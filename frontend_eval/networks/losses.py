@@ -28,6 +28,7 @@ __all__ = [
     "dssim",
     "inverse_warp",
     "mask_regulariser",
+    "photometric_error",
     "photometric_loss",
     "smoothness_loss",
     "ssim",
@@ -93,15 +94,20 @@ def dssim(x: Tensor, y: Tensor) -> Tensor:
     return ((1 - ssim(x, y)) * 0.5).clamp(0.0, 1.0)
 
 
-def photometric_loss(target: Tensor, warped: Tensor, valid: Tensor, mask: Tensor, ssim_weight: float = 0.0) -> Tensor:
-    """Eq. (1): L_pho = sum_{p in V} W(p) e(p) / |V|, e = mean_c[(1-a)|I_t - I_w| + a (1-SSIM)/2], a = ssim_weight.
-
-    target, warped (B,C,H,W); valid (B,1,H,W) bool; mask W (B,1,H,W). Sum and |V| are over the whole batch; 0 if
-    no pixel is valid."""
+def photometric_error(target: Tensor, warped: Tensor, ssim_weight: float = 0.0) -> Tensor:
+    """Per-pixel e(p) = mean_c[(1-a)|I_t - I_w| + a (1-SSIM)/2], a = ssim_weight: (B,C,H,W) pair -> (B,1,H,W)."""
     err = (target - warped).abs()
     if ssim_weight > 0:
         err = (1 - ssim_weight) * err + ssim_weight * dssim(target, warped)
-    err = err.mean(1, keepdim=True)
+    return err.mean(1, keepdim=True)
+
+
+def photometric_loss(target: Tensor, warped: Tensor, valid: Tensor, mask: Tensor, ssim_weight: float = 0.0) -> Tensor:
+    """Eq. (1): L_pho = sum_{p in V} W(p) e(p) / |V|, e = ``photometric_error`` (L1, optionally with SSIM).
+
+    target, warped (B,C,H,W); valid (B,1,H,W) bool; mask W (B,1,H,W). Sum and |V| are over the whole batch; 0 if
+    no pixel is valid."""
+    err = photometric_error(target, warped, ssim_weight)
     v = valid.to(err.dtype)
     return (v * mask * err).sum() / v.sum().clamp_min(1.0)
 

@@ -3,7 +3,9 @@
 Zhang & Leonard 2021, §III-B: the outlier mask is predicted by the depth network from a single image, so the pose
 network has no explainability decoder. Input: the target frame and N source frames stacked on channels; output:
 for each source, the 6-DoF relative pose (t, w) of T_{target->source} (X_s = R(w) X_t + t, the R, t of paper
-eq. 3 from I to I'), scaled by 0.01 as SfMLearner.
+eq. 3 from I to I'), scaled by 0.01 as SfMLearner (``translation_scale`` / ``rotation_scale`` change that: Adam moves
+the last layer's output by about the learning rate per step, so with 0.01 a translation of ~1 m per frame at the
+depth scale the network starts from takes thousands of steps to reach; ``frontend-eval train`` uses a larger one).
 
 Layout (channels at width 1.0): 7 stride-2 conv + ReLU, kernels 7, 5, 3, 3, 3, 3, 3, channels
 16, 32, 64, 128, 256, 256, 256, then a 1x1 conv to 6N channels (pose_pred) and global average pooling.
@@ -57,7 +59,8 @@ class PoseNet(nn.Module):
     prediction is globally averaged).
     """
 
-    def __init__(self, n_sources: int = 2, width: float = 1.0) -> None:
+    def __init__(self, n_sources: int = 2, width: float = 1.0, translation_scale: float = POSE_SCALING,
+                 rotation_scale: float = POSE_SCALING) -> None:
         super().__init__()
         if isinstance(n_sources, bool) or not isinstance(n_sources, int) or n_sources < 1:
             raise ValueError(f"PoseNet: n_sources must be a positive int, got {n_sources!r}")
@@ -65,6 +68,11 @@ class PoseNet(nn.Module):
         if not (math.isfinite(width) and width > 0):
             raise ValueError(f"PoseNet: width must be a positive finite number, got {width!r}")
         self.n_sources, self.width = n_sources, width
+        self.translation_scale, self.rotation_scale = float(translation_scale), float(rotation_scale)
+        for name in ("translation_scale", "rotation_scale"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"PoseNet: {name} must be a positive finite number, got {v!r}")
         c_in = 3 * (1 + n_sources)
         for s, (c, k) in enumerate(zip(ENCODER_CHANNELS, ENCODER_KERNELS), start=1):
             c = scaled_width(c, width)
@@ -75,8 +83,9 @@ class PoseNet(nn.Module):
 
     @property
     def config(self) -> dict[str, Any]:
-        """JSON-able constructor arguments: n_sources, width."""
-        return {"n_sources": self.n_sources, "width": self.width}
+        """JSON-able constructor arguments: n_sources, width, translation_scale, rotation_scale."""
+        return {"n_sources": self.n_sources, "width": self.width, "translation_scale": self.translation_scale,
+                "rotation_scale": self.rotation_scale}
 
     def to_dict(self) -> dict[str, Any]:
         """Same as ``config``."""
@@ -85,13 +94,14 @@ class PoseNet(nn.Module):
     @classmethod
     def from_config(cls, d: dict[str, Any]) -> PoseNet:
         """A freshly initialised PoseNet with the architecture described by ``config``."""
-        unknown = set(d) - {"n_sources", "width"}
+        unknown = set(d) - {"n_sources", "width", "translation_scale", "rotation_scale"}
         if unknown:
             raise ValueError(f"PoseNet.from_config: unknown keys {sorted(unknown)}")
         return cls(**d)
 
     def forward(self, x: Tensor) -> Tensor:
-        """Relative poses T_{target->source_i} as (B, N, 6) = (tx, ty, tz, wx, wy, wz), scaled by 0.01."""
+        """Relative poses T_{target->source_i} as (B, N, 6) = (tx, ty, tz, wx, wy, wz): the raw prediction times
+        translation_scale (t) and rotation_scale (w), both 0.01 by default as SfMLearner."""
         c = 3 * (1 + self.n_sources)
         if not torch.jit.is_tracing() and (x.dim() != 4 or x.shape[1] != c):
             raise ValueError(
@@ -101,4 +111,5 @@ class PoseNet(nn.Module):
         for s in range(1, 8):
             f = getattr(self, f"conv{s}")(f)
         pose = self.pose_pred(f).mean(dim=(2, 3))
-        return POSE_SCALING * pose.view(pose.shape[0], self.n_sources, 6)
+        pose = pose.view(pose.shape[0], self.n_sources, 6)
+        return torch.cat([self.translation_scale * pose[..., :3], self.rotation_scale * pose[..., 3:]], dim=-1)

@@ -5,7 +5,8 @@
 - ``simulated`` — CNN-like predictions from a synthetic sequence's ground truth (``SimulatedPredictorParams``);
 - ``files:DIR`` — precomputed per-frame files in ``DIR/<sequence>/`` (``files`` module doc for the layout);
 - ``sensor`` — the dataset's depth sensor (ScanNet, TUM), holes filled;
-- ``network:CKPT`` — reserved: the network predictor arrives with the CNN issue.
+- ``network:CKPT`` — a trained depth network (a ``frontend-eval train`` checkpoint or folder, or a TorchScript
+  module) and optionally a semantic one (``NetworkPredictorParams``; ``network`` module doc for the contract).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from ..datasets.base import Sequence
 from ..errors import ConfigError
 from .base import FramePrediction, Prediction, Predictor, stack_predictions
 from .files import FilesPredictor
+from .network import NetworkPredictor, NetworkPredictorParams
 from .overrides import AllOnesMask
 from .sensor import SensorPredictor, SensorPredictorParams
 from .simulated import SimulatedPredictor, SimulatedPredictorParams
@@ -23,6 +25,8 @@ __all__ = [
     "AllOnesMask",
     "FilesPredictor",
     "FramePrediction",
+    "NetworkPredictor",
+    "NetworkPredictorParams",
     "Prediction",
     "Predictor",
     "SensorPredictor",
@@ -39,8 +43,8 @@ PREDICTOR_SPECS = ("simulated", "files:DIR", "sensor", "network:CKPT")
 def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> Predictor:
     """The predictor a spec string names; with ``sequence`` it is checked against it up front (DataError early).
 
-    ``params``: SimulatedPredictorParams / SensorPredictorParams or a dict of their fields; for files:DIR a dict
-    of FilesPredictor options (``mask_from_conf``).
+    ``params``: SimulatedPredictorParams / SensorPredictorParams / NetworkPredictorParams or a dict of their
+    fields; for files:DIR a dict of FilesPredictor options (``mask_from_conf``).
     """
     if not isinstance(spec, str) or not spec.strip():
         raise ConfigError(f"empty predictor spec (use one of: {', '.join(PREDICTOR_SPECS)})")
@@ -58,8 +62,10 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
             raise ConfigError(f"unknown files predictor option(s): {', '.join(unknown)} (allowed: mask_from_conf)")
         predictor = FilesPredictor(arg, **opts)
     elif kind == "network":
-        raise ConfigError(f"predictor {spec!r}: not implemented yet: network predictor arrives with the CNN issue "
-                          f"(use simulated, files:DIR or sensor for now)")
+        if not arg.strip():
+            raise ConfigError("predictor spec 'network:' needs a checkpoint: network:CKPT (a checkpoint file, a "
+                              "`frontend-eval train` output folder or a TorchScript module)")
+        predictor = NetworkPredictor(arg.strip(), NetworkPredictorParams.from_any(params))
     else:
         raise ConfigError(f"unknown predictor {spec!r} (valid: {', '.join(PREDICTOR_SPECS)})")
     if sequence is not None:

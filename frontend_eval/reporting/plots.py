@@ -7,8 +7,6 @@ Every function writes its PNG atomically (a temp file in the same folder, then `
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..atomic import atomic_write
 from .tables import _failed_as_nan, _normalise, ordered_rows, row_label
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -29,22 +28,11 @@ def _new_figure(figsize) -> Figure:
 
 
 def _save(fig: Figure, out_png: str | Path, dpi: int = 100) -> Path:
-    path = Path(out_png)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png.tmp")
-    os.close(fd)
+    """Write the figure as a PNG atomically, then clear it."""
     try:
-        fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+        return atomic_write(out_png, lambda f: fig.savefig(f, format="png", dpi=dpi))
     finally:
         fig.clear()
-    return path
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -269,3 +257,33 @@ def _perspective(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     q = q[keep]
     uv = q[:, :2] / q[:, 2:3]
     return uv, q[:, 2], keep
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Training samples
+
+
+def plot_training_sample(panels: list[tuple[str, np.ndarray, str | None]], out_png: str | Path, title: str = "") -> Path:
+    """Panels stacked top to bottom, one per (title, array, colormap): RGB (H, W, 3) images drawn as they are,
+    (H, W) maps with the colormap over their own [min, max] (a colour bar each); the per-epoch PNG of training."""
+    if not panels:
+        raise ValueError("plot_training_sample: no panels")
+    h, w = np.asarray(panels[0][1]).shape[:2]
+    panel_w = 8.0
+    panel_h = max(panel_w * h / max(w, 1), 0.8)
+    fig = _new_figure((panel_w + 1.2, len(panels) * (panel_h + 0.3) + 0.5 + (0.3 if title else 0.0)))
+    axes = np.atleast_1d(fig.subplots(len(panels), 1, squeeze=True))
+    for ax, (name, a, cmap) in zip(axes, panels):
+        a = np.asarray(a)
+        if a.ndim == 3:
+            ax.imshow(np.clip(a.astype(np.float64) / (255.0 if a.dtype.kind in "ui" else 1.0), 0, 1),
+                      interpolation="nearest")
+        else:
+            lo, hi = float(np.nanmin(a)), float(np.nanmax(a))
+            im = ax.imshow(a, cmap=cmap, vmin=lo, vmax=hi if hi > lo else lo + 1e-6, interpolation="nearest")
+            fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02)
+        ax.set_title(name, fontsize=9)
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title)
+    return _save(fig, out_png)

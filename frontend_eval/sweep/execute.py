@@ -3,6 +3,8 @@ call, or the ORB baseline snippet by snippet), scored snippet by snippet."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -124,8 +126,11 @@ class Context:
         key = (si, name)
         if key not in self._predictors:
             src = self.sources[si]
+            params = _predictor_params(src)
+            if src.predictor.startswith("network:") and params.device is None:  # the network runs on --device
+                params = dataclasses.replace(params, device=str(self.device))
             self._predictors[key] = CachedPredictions(
-                make_predictor(src.predictor, self.sequence(si, name), params=_predictor_params(src)))
+                make_predictor(src.predictor, self.sequence(si, name), params=params))
         return self._predictors[key]
 
 

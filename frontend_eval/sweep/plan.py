@@ -24,7 +24,7 @@ class Source:
     root: str  # dataset folder
     kind: str | None  # reader kind (None: detected)
     config: Config  # the resolved configuration for this source
-    predictor: str  # predictor spec (simulated, files:DIR, sensor)
+    predictor: str  # predictor spec (simulated, files:DIR, sensor, network:CKPT)
     sequences: tuple[str, ...] = ()  # the sequences to run (empty: all)
     label: str = ""  # a short name for messages (default: the folder)
 
@@ -126,11 +126,14 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
 
 
 def _predictor_params(src: Source):
-    """The error-level parameters the source's predictor takes (simulated / sensor), else None."""
+    """The parameters the source's predictor takes: error levels (simulated / sensor), the network options
+    (``config.predictor.network``), else None."""
     if src.predictor == "simulated":
         return src.config.predictor.simulated
     if src.predictor == "sensor":
         return src.config.predictor.sensor
+    if src.predictor.strip().startswith("network:"):
+        return src.config.predictor.network
     return None
 
 

@@ -1,0 +1,113 @@
+"""The self-supervised depth + outlier-mask task (Zhang & Leonard 2021, §III-B): DispNet predicts inverse depth and
+the mask W(p) from the target image, PoseNet the relative poses from the window; the loss is ``total_loss``
+(view-synthesis photometric error weighted by W, normalised by |V|; cross-entropy toward an all-ones mask;
+edge-aware smoothness)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..evaluation.auc import roc_auc
+from ..networks.dispnet import DispNet
+from ..networks.losses import LossWeights, inverse_warp, photometric_loss, total_loss
+from ..networks.posenet import PoseNet, pose_vec_to_mat, stack_window
+from .params import TrainingParams
+from .windows import TrainingWindows
+
+__all__ = ["DepthTask"]
+
+EVAL_WINDOWS = 16  # windows (evenly spaced) of the per-epoch evaluation
+
+
+class DepthTask:
+    """Networks, one optimiser step and the per-epoch evaluation of depth + mask training on ``data`` windows."""
+
+    model = "depth"
+    log_columns = ("total", "photometric", "mask", "smooth", "eval_photometric_unweighted", "eval_mask_mean",
+                   "eval_mask_auc_dynamic")
+
+    def __init__(self, data: TrainingWindows, params: TrainingParams, device: torch.device):
+        self.data, self.params, self.device = data, params, device
+        self.depth = DispNet(params.width, {"disp": 1, "mask": 1}).to(device)
+        self.pose = PoseNet(data.window - 1, params.width, translation_scale=params.translation_scale,
+                            rotation_scale=params.rotation_scale).to(device)
+        self.weights = LossWeights(smooth_weight=params.smooth_weight, mask_weight=params.mask_weight,
+                                   ssim_weight=params.ssim_weight)
+        n = len(data)
+        self.eval_indices = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(EVAL_WINDOWS, n))})
+
+    # -- what the loop saves and restores ----------------------------------------------------------------------
+    def parameters(self):
+        return list(self.depth.parameters()) + list(self.pose.parameters())
+
+    def checkpoint_content(self) -> dict:
+        """The networks' architecture and weights (CPU tensors) for a checkpoint."""
+        return {
+            "architecture": self.depth.config,
+            "state_dict": {k: v.detach().cpu() for k, v in self.depth.state_dict().items()},
+            "pose_architecture": self.pose.config,
+            "pose_state_dict": {k: v.detach().cpu() for k, v in self.pose.state_dict().items()},
+            "class_names": None,
+        }
+
+    def load(self, data: dict) -> None:
+        """Weights from a checkpoint written by ``checkpoint_content``."""
+        self.depth.load_state_dict(data["state_dict"])
+        self.pose.load_state_dict(data["pose_state_dict"])
+
+    def train(self, mode: bool = True) -> None:
+        self.depth.train(mode)
+        self.pose.train(mode)
+
+    # -- one step ------------------------------------------------------------------------------------------------
+    def loss(self, indices, flips) -> tuple[torch.Tensor, dict[str, float]]:
+        """total_loss on the windows ``indices`` (mirrored where ``flips``): -> (loss, unweighted terms)."""
+        tgt, srcs, K = self.data.batch(indices, flips)
+        tgt, srcs, K = tgt.to(self.device), [s.to(self.device) for s in srcs], K.to(self.device)
+        out = self.depth(tgt)
+        poses = self.pose(stack_window(tgt, srcs))
+        loss, parts = total_loss(tgt, srcs, out["disp"], out["mask"], poses, K, self.weights)
+        return loss, {"total": float(loss.detach()), **{k: float(v) for k, v in parts.items()}}
+
+    # -- per-epoch evaluation and sample --------------------------------------------------------------------------
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        """On fixed windows, full resolution, eval mode: the photometric error with W = 1 (does view synthesis
+        improve, whatever the mask does), the mean mask, and the AUC of 1 - W against the dynamic-object ground
+        truth where the sequences have one (NaN otherwise)."""
+        self.train(False)
+        errs, masks, dyn = [], [], []
+        for i in self.eval_indices:
+            tgt, srcs, K = self.data.batch([i])
+            tgt, srcs, K = tgt.to(self.device), [s.to(self.device) for s in srcs], K.to(self.device)
+            out = self.depth(tgt)
+            poses = self.pose(stack_window(tgt, srcs))
+            T = pose_vec_to_mat(poses)
+            ones = torch.ones_like(out["mask"])
+            e = [float(photometric_loss(tgt, *inverse_warp(s, out["disp"], T[:, j], K), ones))
+                 for j, s in enumerate(srcs)]
+            errs.append(float(np.mean(e)))
+            m = out["mask"][0, 0].cpu().numpy()
+            masks.append(m)
+            win = self.data.windows[i]
+            gt = self.data.cache.get(win.sequence, win.target).dynamic
+            dyn.append(gt)
+        self.train(True)
+        auc = float("nan")
+        if all(d is not None for d in dyn):
+            d = np.stack(dyn)
+            if d.any() and not d.all():
+                auc = roc_auc(1.0 - np.stack(masks), d)
+        return {"eval_photometric_unweighted": float(np.mean(errs)), "eval_mask_mean": float(np.mean(masks)),
+                "eval_mask_auc_dynamic": auc}
+
+    @torch.no_grad()
+    def sample(self, index: int) -> dict[str, np.ndarray]:
+        """The sample window's target image (H,W,3), predicted inverse depth (H,W) and mask (H,W), eval mode."""
+        self.train(False)
+        tgt, _, _ = self.data.batch([index])
+        out = self.depth(tgt.to(self.device))
+        self.train(True)
+        return {"image": tgt[0].permute(1, 2, 0).numpy(), "inv_depth": out["disp"][0, 0].cpu().numpy(),
+                "mask": out["mask"][0, 0].cpu().numpy()}

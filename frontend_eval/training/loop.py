@@ -1,0 +1,226 @@
+"""The training loop of `frontend-eval train`: epochs of Adam steps over shuffled samples, a progress bar, a
+checkpoint per epoch (``epoch_NNNN.pt`` weights, ``last.pt`` weights + optimiser for ``--resume``), a CSV log of the
+losses (``losses.csv``) and a PNG of a sample frame's predictions per epoch (``samples/epoch_NNNN.png``).
+
+Deterministic: the initial weights come from ``seed``, and epoch e's sample order and flips from
+``numpy.random.default_rng([seed, e])``, so a run resumed after epoch k continues exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from collections.abc import Callable, Sequence as Seq
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from .. import __version__
+from ..atomic import atomic_write_text
+from ..datasets.base import Sequence
+from ..errors import ConfigError, FrontendEvalError
+from ..networks.checkpoint import LAST, load_checkpoint, save_checkpoint
+from ..runtime import resolve_device
+from .depth import DepthTask
+from .params import TrainingParams
+from .semantic import SemanticTask
+from .windows import LabelledFrames, TrainingWindows
+
+__all__ = ["LOG_NAME", "TrainingDiverged", "TrainResult", "epoch_order", "train"]
+
+LOG_NAME = "losses.csv"
+MODELS = ("depth", "semantic")
+#: Parameters that may differ between a run and its --resume (everything else must match).
+RESUMABLE = ("epochs", "sample_frame")
+
+
+class TrainingDiverged(FrontendEvalError):
+    """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run left in ``out_dir``."""
+
+    out_dir: Path
+    epochs: int  # epochs completed in total
+    steps: int  # optimiser steps in total
+    checkpoint: Path  # last.pt
+    log: pd.DataFrame  # losses.csv, one row per epoch
+
+
+def epoch_order(n: int, steps: int, batch: int, seed: int, epoch: int, flip: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices (steps, batch) of epoch ``epoch`` (successive permutations of range(n)) and their flips."""
+    rng = np.random.default_rng([int(seed), int(epoch)])
+    need = steps * batch
+    order = np.concatenate([rng.permutation(n) for _ in range(math.ceil(need / n))])[:need]
+    flips = rng.random(need) < 0.5 if flip else np.zeros(need, bool)
+    return order.reshape(steps, batch), flips.reshape(steps, batch)
+
+
+def _make_task(model: str, sequences: Seq[Sequence], params: TrainingParams, device: torch.device):
+    """The data (windows / labelled frames, DataError when unusable) and the task, weights seeded by params.seed."""
+    if model == "depth":
+        data = TrainingWindows(sequences, params.window, params.window_stride)
+        task_cls = DepthTask
+    elif model == "semantic":
+        data = LabelledFrames(sequences)
+        task_cls = SemanticTask
+    else:
+        raise ConfigError(f"unknown model {model!r} (use one of: {', '.join(MODELS)})")
+    torch.manual_seed(params.seed)
+    return task_cls(data, params, device)
+
+
+def _check_resumable(saved: dict, model: str, params: TrainingParams, size: tuple[int, int], path: Path) -> None:
+    """ConfigError naming every setting where the run to resume differs from this one."""
+    diffs = []
+    if saved["model"] != model:
+        diffs.append(f"model {saved['model']} vs {model}")
+    if tuple(saved["resolution"]) != tuple(size):
+        diffs.append(f"resolution {saved['resolution'][0]}x{saved['resolution'][1]} vs {size[0]}x{size[1]}")
+    old = dict(saved.get("training", {}))
+    for k, v in asdict(params).items():
+        if k not in RESUMABLE and k in old and old[k] != v:
+            diffs.append(f"training.{k} {old[k]!r} vs {v!r}")
+    if diffs:
+        raise ConfigError(f"{path}: cannot resume: the saved run differs in " + "; ".join(diffs)
+                          + " (use the same config, or another --out)")
+
+
+def _read_log(out_dir: Path, upto_epoch: int) -> list[dict]:
+    """The rows of an existing losses.csv up to epoch ``upto_epoch`` (a resumed run rewrites what came later)."""
+    path = out_dir / LOG_NAME
+    if not path.is_file():
+        return []
+    df = pd.read_csv(path)
+    return df[df["epoch"] <= upto_epoch].to_dict("records")
+
+
+def _sample_index(task, params: TrainingParams) -> int:
+    """The sample's window / frame index: the one whose target is params.sample_frame of the first sequence,
+    else the middle one of the first sequence."""
+    if task.model == "depth":
+        items = [(w.sequence, w.target) for w in task.data.windows]
+    else:
+        items = list(task.data.frames)
+    first = [i for i, (si, _) in enumerate(items) if si == 0] or list(range(len(items)))
+    if params.sample_frame >= 0:
+        hit = [i for i in first if items[i][1] == params.sample_frame]
+        if hit:
+            return hit[0]
+    return first[len(first) // 2]
+
+
+def _write_sample(task, index: int, path: Path, title: str) -> None:
+    """The per-epoch PNG: image, inverse depth and mask (depth) or predicted and true labels (semantic)."""
+    from ..reporting.plots import plot_training_sample
+    from ..reporting.pointcloud import class_palette
+
+    s = task.sample(index)
+    if task.model == "depth":
+        panels = [("image", s["image"], None), ("predicted inverse depth (1/m, network scale)", s["inv_depth"], "magma"),
+                  ("outlier mask W(p) (expected inlier probability)", s["mask"], "viridis")]
+    else:
+        pal = class_palette(task.data.class_names)
+
+        def color(lab):
+            out = np.zeros(lab.shape + (3,), np.uint8)
+            ok = lab < len(pal)
+            out[ok] = pal[lab[ok]]
+            return out
+
+        panels = [("image", s["image"], None), ("predicted classes", color(s["labels"]), None),
+                  ("ground truth (black: ignored)", color(s["ground_truth"]), None)]
+    plot_training_sample(panels, path, title)
+
+
+def train(
+    model: str,
+    sequences: Seq[Sequence],
+    params: TrainingParams,
+    out_dir: str | Path,
+    *,
+    device: str = "cpu",
+    resume: bool = False,
+    progress: bool = True,
+    data_info: dict | None = None,
+    echo: Callable[[str], None] | None = None,
+) -> TrainResult:
+    """Train the ``model`` ("depth": self-supervised DispNet + mask with PoseNet; "semantic": supervised DispNet)
+    on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism)."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    dev = resolve_device(device)
+    task = _make_task(model, sequences, params, dev)
+    size = task.data.size
+    optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
+    last = out_dir / LAST
+    start_epoch, step, rows = 0, 0, []
+    if last.is_file():
+        if not resume:
+            raise ConfigError(f"{out_dir}: holds a training run already ({LAST}); pass --resume to continue it, "
+                              "or choose another --out")
+        saved = load_checkpoint(last)
+        _check_resumable(saved, model, params, size, last)
+        task.load(saved)
+        if "optimizer" in saved:
+            optimizer.load_state_dict(saved["optimizer"])
+        start_epoch, step = int(saved["epoch"]), int(saved["step"])
+        rows = _read_log(out_dir, start_epoch)
+        if echo:
+            echo(f"resuming {last} after epoch {start_epoch} (step {step})")
+    elif resume and echo:
+        echo(f"nothing to resume in {out_dir}: starting a new run")
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    n = len(task.data)
+    steps = params.steps_per_epoch or math.ceil(n / params.batch_size)
+    sample = _sample_index(task, params)
+    info = {"samples": n, "kind": "windows" if model == "depth" else "labelled frames", **(data_info or {})}
+    task.train(True)
+    for epoch in range(start_epoch, params.epochs):
+        t0 = time.perf_counter()
+        order, flips = epoch_order(n, steps, params.batch_size, params.seed, epoch, params.flip)
+        sums: dict[str, float] = {}
+        bar = tqdm(range(steps), desc=f"{model} epoch {epoch + 1}/{params.epochs}", unit="step", disable=not progress,
+                   dynamic_ncols=True, leave=False)
+        for k in bar:
+            loss, parts = task.loss(order[k], flips[k])
+            if not torch.isfinite(loss):
+                raise TrainingDiverged(f"{out_dir}: the {model} loss became {float(loss)} at epoch {epoch + 1}, "
+                                       f"step {k + 1}; the last good checkpoint is {last if last.is_file() else 'none'} "
+                                       "(lower training.learning_rate)")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            step += 1
+            for key, v in parts.items():
+                sums[key] = sums.get(key, 0.0) + v
+            bar.set_postfix(loss=f"{parts['total']:.4f}")
+        bar.close()
+        seconds = time.perf_counter() - t0
+        row = {"epoch": epoch + 1, "step": step, "seconds": round(seconds, 3), "learning_rate": params.learning_rate}
+        row.update({key: v / steps for key, v in sums.items()})
+        row.update(task.evaluate())
+        rows.append(row)
+        content = {"model": model, **task.checkpoint_content(), "resolution": [int(size[0]), int(size[1])],
+                   "epoch": epoch + 1, "step": step, "training": asdict(params), "data": info,
+                   "frontend_eval_version": __version__}
+        save_checkpoint(out_dir / f"epoch_{epoch + 1:04d}.pt", content)
+        save_checkpoint(last, {**content, "optimizer": optimizer.state_dict()})
+        buf = io.StringIO()
+        pd.DataFrame(rows).to_csv(buf, index=False)
+        atomic_write_text(out_dir / LOG_NAME, buf.getvalue())
+        _write_sample(task, sample, out_dir / "samples" / f"epoch_{epoch + 1:04d}.png",
+                      f"{model} network, epoch {epoch + 1}")
+        if echo:
+            shown = {k: v for k, v in row.items() if k not in ("epoch", "step", "learning_rate")}
+            echo(f"epoch {epoch + 1}/{params.epochs}: " + ", ".join(
+                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in shown.items()))
+    return TrainResult(out_dir, max(params.epochs, start_epoch), step, last, pd.DataFrame(rows))

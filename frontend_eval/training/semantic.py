@@ -1,0 +1,93 @@
+"""The supervised semantic task (Zhang & Leonard 2021, §V): a DispNet with a ``logits`` head trained by pixel-wise
+cross-entropy on labelled frames (ScanNet label-filt, the synthetic semantic_gt), at the 4 scales of the decoder."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..evaluation.segmentation import ConfusionMatrix
+from ..labels import IGNORE_LABEL
+from ..networks.dispnet import DispNet
+from .params import TrainingParams
+from .windows import LabelledFrames
+
+__all__ = ["SemanticTask", "multiscale_cross_entropy"]
+
+EVAL_FRAMES = 16
+
+
+def multiscale_cross_entropy(logits: list[torch.Tensor], labels: torch.Tensor) -> torch.Tensor:
+    """L = mean_s CE(logits_s, labels_s), labels_s = labels[::2^s, ::2^s] (nearest), 255 ignored, mean over labelled px.
+
+    A scale with no labelled pixel contributes 0 (not NaN)."""
+    total = logits[0].new_zeros(())
+    for s, z in enumerate(logits):
+        lab = labels[:, :: 2**s, :: 2**s][:, : z.shape[2], : z.shape[3]]
+        n = (lab != IGNORE_LABEL).sum()
+        if n > 0:
+            total = total + F.cross_entropy(z, lab, ignore_index=IGNORE_LABEL, reduction="sum") / n
+    return total / len(logits)
+
+
+class SemanticTask:
+    """Network, one optimiser step and the per-epoch evaluation of semantic training on ``data`` frames."""
+
+    model = "semantic"
+    log_columns = ("total", "cross_entropy", "pixel_accuracy", "eval_miou", "eval_pixel_accuracy")
+
+    def __init__(self, data: LabelledFrames, params: TrainingParams, device: torch.device):
+        self.data, self.params, self.device = data, params, device
+        self.n_classes = len(data.class_names)
+        self.net = DispNet(params.width, {"logits": self.n_classes}).to(device)
+        n = len(data)
+        self.eval_indices = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(EVAL_FRAMES, n))})
+
+    def parameters(self):
+        return list(self.net.parameters())
+
+    def checkpoint_content(self) -> dict:
+        """Architecture, weights (CPU) and label set for a checkpoint."""
+        return {"architecture": self.net.config,
+                "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
+                "class_names": list(self.data.class_names)}
+
+    def load(self, data: dict) -> None:
+        self.net.load_state_dict(data["state_dict"])
+
+    def train(self, mode: bool = True) -> None:
+        self.net.train(mode)
+
+    def loss(self, indices, flips) -> tuple[torch.Tensor, dict[str, float]]:
+        """Multi-scale cross-entropy on frames ``indices``: -> (loss, {total, cross_entropy, pixel_accuracy})."""
+        img, lab = self.data.batch(indices, flips)
+        img, lab = img.to(self.device), lab.to(self.device)
+        logits = self.net(img)["logits"]
+        loss = multiscale_cross_entropy(logits, lab)
+        with torch.no_grad():
+            keep = lab != IGNORE_LABEL
+            acc = float((logits[0].argmax(1) == lab)[keep].float().mean()) if keep.any() else float("nan")
+        v = float(loss.detach())
+        return loss, {"total": v, "cross_entropy": v, "pixel_accuracy": acc}
+
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        """mIoU and pixel accuracy of the argmax on fixed labelled frames (classes present in them)."""
+        self.train(False)
+        cm = ConfusionMatrix(self.n_classes)
+        for i in self.eval_indices:
+            img, lab = self.data.batch([i])
+            pred = self.net(img.to(self.device))["logits"].argmax(1).cpu().numpy()
+            cm.update(lab.numpy(), pred)
+        self.train(True)
+        return {"eval_miou": float(cm.miou(present_only=True)), "eval_pixel_accuracy": float(cm.pixel_accuracy())}
+
+    @torch.no_grad()
+    def sample(self, index: int) -> dict[str, np.ndarray]:
+        """The sample frame's image (H,W,3), predicted labels (H,W) and ground-truth labels (H,W)."""
+        self.train(False)
+        img, lab = self.data.batch([index])
+        pred = self.net(img.to(self.device))["logits"].argmax(1)[0].cpu().numpy()
+        self.train(True)
+        return {"image": img[0].permute(1, 2, 0).numpy(), "labels": pred, "ground_truth": lab[0].numpy()}
