@@ -53,7 +53,8 @@ def resolve_checkpoint(path: str | Path) -> Path:
             raise DataError(p, f"no {LAST} in this folder: not a `frontend-eval train` output folder")
         return p / LAST
     if not p.is_file():
-        raise DataError(p, "checkpoint file does not exist")
+        raise DataError(p, "checkpoint file does not exist (a network needs a checkpoint file, a `frontend-eval "
+                           "train` output folder or a TorchScript module)")
     return p
 
 
