@@ -61,10 +61,14 @@ class DepthTask:
         self.pose.train(mode)
 
     # -- one step ------------------------------------------------------------------------------------------------
+    def _batch(self, indices, flips=None):
+        """The windows' (target, sources, K) on the task's device."""
+        tgt, srcs, K = self.data.batch(indices, flips)
+        return tgt.to(self.device), [s.to(self.device) for s in srcs], K.to(self.device)
+
     def loss(self, indices, flips) -> tuple[torch.Tensor, dict[str, float]]:
         """total_loss on the windows ``indices`` (mirrored where ``flips``): -> (loss, unweighted terms)."""
-        tgt, srcs, K = self.data.batch(indices, flips)
-        tgt, srcs, K = tgt.to(self.device), [s.to(self.device) for s in srcs], K.to(self.device)
+        tgt, srcs, K = self._batch(indices, flips)
         out = self.depth(tgt)
         poses = self.pose(stack_window(tgt, srcs))
         loss, parts = total_loss(tgt, srcs, out["disp"], out["mask"], poses, K, self.weights)
@@ -79,8 +83,7 @@ class DepthTask:
         self.train(False)
         errs, masks, dyn = [], [], []
         for i in self.eval_indices:
-            tgt, srcs, K = self.data.batch([i])
-            tgt, srcs, K = tgt.to(self.device), [s.to(self.device) for s in srcs], K.to(self.device)
+            tgt, srcs, K = self._batch([i])
             out = self.depth(tgt)
             poses = self.pose(stack_window(tgt, srcs))
             T = pose_vec_to_mat(poses)
@@ -106,8 +109,8 @@ class DepthTask:
     def sample(self, index: int) -> dict[str, np.ndarray]:
         """The sample window's target image (H,W,3), predicted inverse depth (H,W) and mask (H,W), eval mode."""
         self.train(False)
-        tgt, _, _ = self.data.batch([index])
-        out = self.depth(tgt.to(self.device))
+        tgt, _, _ = self._batch([index])
+        out = self.depth(tgt)
         self.train(True)
-        return {"image": tgt[0].permute(1, 2, 0).numpy(), "inv_depth": out["disp"][0, 0].cpu().numpy(),
+        return {"image": tgt[0].permute(1, 2, 0).cpu().numpy(), "inv_depth": out["disp"][0, 0].cpu().numpy(),
                 "mask": out["mask"][0, 0].cpu().numpy()}

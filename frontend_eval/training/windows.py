@@ -3,7 +3,7 @@ labelled frames for the semantic network, and the batches (images, intrinsics, l
 
 from __future__ import annotations
 
-from collections import OrderedDict
+import functools
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass
 
@@ -45,20 +45,11 @@ class FrameCache:
 
     def __init__(self, sequences: Seq[Sequence], capacity: int = 1024):
         self.sequences = list(sequences)
-        self.capacity = int(capacity)
-        self._frames: OrderedDict = OrderedDict()
+        self.get = functools.lru_cache(maxsize=int(capacity))(self._read)
 
-    def get(self, si: int, fi: int):
-        """The Frame ``fi`` of sequence ``si`` (read once while cached)."""
-        key = (si, fi)
-        if key in self._frames:
-            self._frames.move_to_end(key)
-            return self._frames[key]
-        frame = self.sequences[si][fi]
-        self._frames[key] = frame
-        if len(self._frames) > self.capacity:
-            self._frames.popitem(last=False)
-        return frame
+    def _read(self, si: int, fi: int):
+        """The Frame ``fi`` of sequence ``si``, from disk (``get`` is its cached form)."""
+        return self.sequences[si][fi]
 
     def color(self, si: int, fi: int, flip: bool = False) -> np.ndarray:
         """(3, H, W) float32 RGB in [0, 1], mirrored left-right when ``flip``."""
