@@ -262,3 +262,22 @@ def test_tiny_network_learns_view_synthesis_and_a_dynamic_mask(street40, tmp_pat
     auc = roc_auc(1.0 - mask, dynamic)
     print(f"AUC of 1 - mask vs dynamic after {int(log['step'].iloc[-1])} steps: {auc:.3f}")
     assert auc > 0.6
+
+
+def test_semantic_training_reads_scannet_label_filt(tmp_path):
+    """The semantic network trains on a ScanNet-layout scene (label-filt mapped to the 20 benchmark classes) and
+    its checkpoint carries that label set; ignored pixels (255) do not enter the loss."""
+    from frontend_eval.labels import SCANNET20
+    from frontend_eval.training.semantic import multiscale_cross_entropy
+
+    synthetic.generate("room", tmp_path / "data", frames=3, seed=2, height=48, width=64)
+    seqs = _seqs(tmp_path / "data", (48, 64))
+    p = TrainingParams(width=0.125, batch_size=2, steps_per_epoch=2, epochs=1)
+    train("semantic", seqs, p, tmp_path / "ckpt", progress=False)
+    data = load_checkpoint(tmp_path / "ckpt", model="semantic")
+    assert data["class_names"] == list(SCANNET20) and data["architecture"]["heads"] == {"logits": 20}
+    # cross-entropy by hand: uniform logits give log(C) on labelled pixels whatever the ignored ones hold
+    logits = [torch.zeros(1, 20, 4, 4), torch.zeros(1, 20, 2, 2)]
+    labels = torch.full((1, 4, 4), 255, dtype=torch.long)
+    labels[0, 0, 0], labels[0, 2, 2] = 3, 7
+    assert float(multiscale_cross_entropy(logits, labels)) == pytest.approx(np.log(20))
