@@ -37,3 +37,9 @@ class ConfigError(FrontendEvalError):
 
 class DegenerateTrajectoryError(FrontendEvalError):
     """An alignment is undefined for this input (stationary or collinear positions: rank-deficient covariance)."""
+
+
+def describe(exc: BaseException) -> str:
+    """'ExcType: first line of its message' (or just the type), for one-line errors that wrap another."""
+    text = str(exc).strip()
+    return f"{exc.__class__.__name__}: {text.splitlines()[0]}" if text else exc.__class__.__name__

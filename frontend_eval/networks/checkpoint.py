@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from ..atomic import atomic_write
-from ..errors import DataError
+from ..errors import DataError, describe
 from .dispnet import DispNet
 from .posenet import PoseNet
 
@@ -82,7 +82,7 @@ def load_checkpoint(path: str | Path, model: str | None = None) -> dict[str, Any
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
-        raise DataError(path, f"cannot read as a checkpoint ({exc.__class__.__name__}: {str(exc).splitlines()[0]})") from None
+        raise DataError(path, f"cannot read as a checkpoint ({describe(exc)})") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise DataError(path, f"not a frontend-eval checkpoint (no format={CHECKPOINT_FORMAT!r} entry); "
                               "a TorchScript module must be saved with torch.jit.save")

@@ -61,10 +61,7 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
         if unknown:
             raise ConfigError(f"unknown files predictor option(s): {', '.join(unknown)} (allowed: mask_from_conf)")
         predictor = FilesPredictor(arg, **opts)
-    elif kind == "network":
-        if not arg.strip():
-            raise ConfigError("predictor spec 'network:' needs a checkpoint: network:CKPT (a checkpoint file, a "
-                              "`frontend-eval train` output folder or a TorchScript module)")
+    elif kind == "network":  # NetworkPredictor rejects an empty path itself
         predictor = NetworkPredictor(arg.strip(), NetworkPredictorParams.from_any(params))
     else:
         raise ConfigError(f"unknown predictor {spec!r} (valid: {', '.join(PREDICTOR_SPECS)})")

@@ -52,7 +52,7 @@ import torch
 from torch import Tensor
 
 from ..datasets.base import Sequence
-from ..errors import ConfigError, DataError
+from ..errors import ConfigError, DataError, describe
 from .base import FramePrediction, Prediction, Predictor
 
 __all__ = ["NetworkPredictor", "NetworkPredictorParams", "load_torchscript"]
@@ -110,8 +110,7 @@ def load_torchscript(path: Path, device: torch.device) -> torch.jit.ScriptModule
             warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit is deprecated in favour of torch.export
             module = torch.jit.load(str(path), map_location=device)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad archive
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise DataError(path, f"cannot load as a TorchScript module ({exc.__class__.__name__}: {first})") from None
+        raise DataError(path, f"cannot load as a TorchScript module ({describe(exc)})") from None
     return module.eval()
 
 
@@ -177,9 +176,8 @@ class _Net:
         try:
             return self.module(x)
         except (RuntimeError, ValueError, TypeError, IndexError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             raise DataError(self.path, f"{self.role} network failed on a {tuple(x.shape)} float32 input "
-                                       f"({exc.__class__.__name__}: {first})") from None
+                                       f"({describe(exc)})") from None
 
 
 def _pick(out: dict, keys: tuple[str, str]) -> tuple[str | None, Any]:

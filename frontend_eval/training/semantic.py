@@ -59,10 +59,14 @@ class SemanticTask:
     def train(self, mode: bool = True) -> None:
         self.net.train(mode)
 
+    def _batch(self, indices, flips=None):
+        """The frames' (images, labels) on the task's device."""
+        img, lab = self.data.batch(indices, flips)
+        return img.to(self.device), lab.to(self.device)
+
     def loss(self, indices, flips) -> tuple[torch.Tensor, dict[str, float]]:
         """Multi-scale cross-entropy on frames ``indices``: -> (loss, {total, cross_entropy, pixel_accuracy})."""
-        img, lab = self.data.batch(indices, flips)
-        img, lab = img.to(self.device), lab.to(self.device)
+        img, lab = self._batch(indices, flips)
         logits = self.net(img)["logits"]
         loss = multiscale_cross_entropy(logits, lab)
         with torch.no_grad():
