@@ -17,9 +17,12 @@ from .common import handle_errors
 @click.option("--height", type=click.IntRange(min=16), default=None, help="Image height (default 128 street, 240 room).")
 @click.option("--width", type=click.IntRange(min=16), default=None, help="Image width (default 416 street, 320 room).")
 @click.option("--name", default=None, help="Sequence name (default: <scene>_s<seed>).")
+@click.option("--traffic/--no-traffic", default=True, show_default=True,
+              help="street: render the moving cars (--no-traffic: the same street with nothing moving).")
 @click.argument("out", type=click.Path(file_okay=False, path_type=str))
 @handle_errors
-def synth(scene: str, frames: int, seed: int, height: int | None, width: int | None, name: str | None, out: str) -> None:
+def synth(scene: str, frames: int, seed: int, height: int | None, width: int | None, name: str | None, traffic: bool,
+          out: str) -> None:
     """Render a synthetic sequence into OUT, with exact ground truth (poses, depth, semantics, moving-object masks),
     in the layout the readers load unchanged.
 
@@ -27,9 +30,12 @@ def synth(scene: str, frames: int, seed: int, height: int | None, width: int | N
     Examples:
       frontend-eval synth --scene street --frames 60 --seed 1 /tmp/s && frontend-eval info /tmp/s
       frontend-eval synth --scene room --frames 90 --seed 2 /tmp/r
+      frontend-eval synth --scene street --no-traffic --frames 60 --seed 5 /tmp/static
     """
     from frontend_eval.datasets.synthetic import generate
 
+    if not traffic and scene != "street":
+        raise click.UsageError("--no-traffic applies to --scene street only")
     t0 = time.perf_counter()
-    folder = generate(scene, out, frames=frames, seed=seed, height=height, width=width, name=name)
+    folder = generate(scene, out, frames=frames, seed=seed, height=height, width=width, name=name, traffic=traffic)
     click.echo(f"wrote {frames} {scene} frames to {folder} in {time.perf_counter() - t0:.1f} s")

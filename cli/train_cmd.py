@@ -26,9 +26,12 @@ from .common import handle_errors, open_sequences
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=str), required=True,
               help="Checkpoint folder: epoch_NNNN.pt, last.pt, losses.csv, samples/epoch_NNNN.png.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt.")
+@click.option("--init", "init", type=click.Path(path_type=str), default=None,
+              help="Start from the weights of this checkpoint (file or training folder) of the same model and width, "
+                   "e.g. depth pretrained where nothing moves; a fresh optimiser, epochs counted from 1.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
-def train(config_path, root, sequences, kind, model, epochs, steps_per_epoch, device, out_dir, resume, quiet):
+def train(config_path, root, sequences, kind, model, epochs, steps_per_epoch, device, out_dir, resume, init, quiet):
     """Train a network at the config's working resolution on the frames of DATA and write a checkpoint per epoch
     into OUT. Use the result with --predictor network:OUT (its last.pt) in track / run / predict.
 
@@ -37,6 +40,12 @@ def train(config_path, root, sequences, kind, model, epochs, steps_per_epoch, de
       frontend-eval synth --scene street --frames 60 --seed 3 /tmp/s
       frontend-eval train --config synthetic --data /tmp/s --epochs 5 --out /tmp/ckpt
       frontend-eval predict --data /tmp/s --predictor network:/tmp/ckpt --out /tmp/pred
+
+    \b
+    Pretrain depth where nothing moves, then learn the mask on traffic (as the paper starts from pretrained depth):
+      frontend-eval synth --scene street --no-traffic --frames 60 --seed 5 /tmp/static
+      frontend-eval train --config synthetic --data /tmp/static --epochs 3 --out /tmp/pre
+      frontend-eval train --config synthetic --data /tmp/s --epochs 2 --init /tmp/pre --out /tmp/ckpt
     """
     from frontend_eval.runtime import resolve_device
     from frontend_eval.training import train as run_training
@@ -51,6 +60,7 @@ def train(config_path, root, sequences, kind, model, epochs, steps_per_epoch, de
     click.echo(f"training the {model} network (width {params.width}) at {h}x{w} on {len(seqs)} sequence(s) of "
                f"{root}: {', '.join(s.name for s in seqs)}; device {device}", err=True)
     info = {"root": str(root), "sequences": [s.name for s in seqs], "frames": int(sum(len(s) for s in seqs))}
-    result = run_training(model, seqs, params, out_dir, device=device, resume=resume, progress=not quiet,
+    result = run_training(model, seqs, params, out_dir, device=device, resume=resume, init=init,
+                          progress=not quiet,
                           data_info=info, echo=lambda m: click.echo(m, err=True))
     click.echo(f"{result.epochs} epochs, {result.steps} steps; wrote {result.checkpoint} and {result.out_dir}/losses.csv")

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -75,6 +76,18 @@ def test_synth_then_info(tmp_path, scene, kind, hw):
     assert seq["has_poses"] and seq["has_depth"] and seq["has_semantics"]
     res = run("info", out)  # the table form
     assert res.exit_code == 0 and seq["name"] in res.output
+
+
+def test_synth_no_traffic(tmp_path):
+    """--no-traffic renders the street with no moving-object pixel; on the room it is a usage error (exit 2)."""
+    res = run("synth", "--scene", "street", "--frames", 2, "--seed", 1, "--height", 32, "--width", 104,
+              "--no-traffic", tmp_path / "s")
+    assert res.exit_code == 0, res.output
+    seq = tmp_path / "s" / "sequences" / "street_s1"
+    assert json.loads((seq / "synthetic.json").read_text())["traffic"] is False
+    assert not any(cv2.imread(str(f), cv2.IMREAD_UNCHANGED).any() for f in (seq / "dynamic_gt").glob("*.png"))
+    res = run("synth", "--scene", "room", "--frames", 2, "--no-traffic", tmp_path / "r")
+    assert res.exit_code == 2 and "--no-traffic" in res.output
 
 
 @needs_sample

@@ -282,6 +282,27 @@ def test_short_sequence_is_a_prefix_and_workers_do_not_matter(tmp_path):
             assert long[k] == v, k
 
 
+def test_street_without_traffic_is_the_same_street_with_nothing_moving(tmp_path):
+    """traffic=False: no dynamic pixel, no moving object, the same poses, and the same depth and colour wherever
+    the street with traffic shows static scenery (no car shadows or reflections reach other pixels)."""
+    kw = dict(frames=4, seed=3, name="x", height=64, width=208)
+    a = _kitti(generate("street", tmp_path / "a", **kw).parents[1], "x")
+    b = _kitti(generate("street", tmp_path / "b", traffic=False, **kw).parents[1], "x")
+    assert sum(m.sum() for m in a["dyn"]) > 100
+    assert not any(m.any() for m in b["dyn"])
+    np.testing.assert_array_equal(a["T"], b["T"])
+    for i in range(4):
+        static = ~a["dyn"][i]
+        np.testing.assert_array_equal(a["depth"][i][static], b["depth"][i][static])
+        np.testing.assert_array_equal(a["rgb"][i][static], b["rgb"][i][static])
+        assert np.abs(a["depth"][i][~static] - b["depth"][i][~static]).max() > 0  # the cars were in front
+    objects = json.loads((b["seq"] / "dynamic_objects_gt.json").read_text())
+    assert objects["objects"] == [] and objects["frames"] == [[]] * 4
+    assert json.loads((b["seq"] / "synthetic.json").read_text())["traffic"] is False
+    with pytest.raises(ValueError, match="street scene only"):
+        generate("room", tmp_path / "r", frames=2, seed=0, traffic=False)
+
+
 def test_rejects_unknown_scene(tmp_path):
     with pytest.raises(ValueError, match="unknown scene"):
         generate("forest", tmp_path, frames=2, seed=0)

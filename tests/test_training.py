@@ -21,6 +21,7 @@ from frontend_eval.training import TrainingParams, TrainingWindows, epoch_order,
 from frontend_eval.training.windows import flip_intrinsics
 
 H, W = 64, 208
+STRIDE = 2  # the acceptance test's window stride (frames t-2, t, t+2)
 TINY = TrainingParams(width=0.125, batch_size=2, steps_per_epoch=2, epochs=2, learning_rate=1e-3)
 
 
@@ -158,6 +159,38 @@ def test_existing_run_needs_resume_and_matching_settings(street, tmp_path):
         train("semantic", seqs, TINY, tmp_path, progress=False, resume=True)
 
 
+def test_init_starts_from_a_checkpoints_weights(street, tmp_path):
+    """--init: the new run starts at the checkpoint's weights (one Adam step later every weight is within about
+    one learning rate of them, unlike a fresh random start), records where it came from, and counts epochs from 1;
+    resuming it with another --init, or starting from another architecture or model, is refused, naming the file."""
+    seqs = _seqs(street)
+    one = dataclasses.replace(TINY, epochs=1, steps_per_epoch=1)
+    train("depth", seqs, one, tmp_path / "pre", progress=False)
+    res = train("depth", seqs, dataclasses.replace(one, seed=7), tmp_path / "ft", init=tmp_path / "pre",
+                progress=False)
+    assert res.epochs == 1 and res.steps == 1
+    pre, ft = _state(tmp_path / "pre" / "last.pt"), _state(tmp_path / "ft" / "last.pt")
+    train("depth", seqs, dataclasses.replace(one, seed=7), tmp_path / "scratch", progress=False)
+    scratch = _state(tmp_path / "scratch" / "last.pt")
+    lr = one.learning_rate
+    for k, v in pre.items():
+        if v.dtype.is_floating_point and v.numel() > 16:
+            assert (ft[k] - v).abs().max() <= 1.01 * lr, k  # Adam's first step moves each weight by <= lr
+            if v.dim() > 1:  # conv kernels start random (biases start at 0 in both)
+                assert (scratch[k] - v).abs().max() > 10 * lr, k
+    saved = load_checkpoint(tmp_path / "ft")
+    assert saved["init"]["path"] == str(tmp_path / "pre" / "last.pt") and saved["init"]["step"] == 1
+    assert load_checkpoint(tmp_path / "scratch")["init"] is None
+    with pytest.raises(ConfigError, match="cannot resume with --init"):
+        train("depth", seqs, dataclasses.replace(one, seed=7, epochs=2), tmp_path / "ft", init=tmp_path / "scratch",
+              resume=True, progress=False)
+    with pytest.raises(DataError, match="pre.*architecture"):
+        train("depth", seqs, dataclasses.replace(one, width=0.25), tmp_path / "w", init=tmp_path / "pre",
+              progress=False)
+    with pytest.raises(DataError, match="a depth checkpoint, but a semantic network"):
+        train("semantic", seqs, one, tmp_path / "s", init=tmp_path / "pre", progress=False)
+
+
 def test_bad_training_config_is_named(tmp_path, street):
     """A bad training value in the YAML: exit 2 naming the key."""
     cfg = tmp_path / "c.yaml"
@@ -179,6 +212,12 @@ def test_cli_train_then_resume(street, tmp_path):
     res = CliRunner().invoke(main, args + ["--epochs", "2", "--resume"])
     assert res.exit_code == 0, res.output
     assert list(pd.read_csv(tmp_path / "o" / "losses.csv")["epoch"]) == [1, 2]
+    more = ["train", "--config", str(cfg), "--data", str(street), "--quiet", "--epochs", "1"]
+    res = CliRunner().invoke(main, more + ["--init", str(tmp_path / "o"), "--out", str(tmp_path / "ft")])
+    assert res.exit_code == 0, res.output
+    assert load_checkpoint(tmp_path / "ft")["init"]["epoch"] == 2
+    res = CliRunner().invoke(main, more + ["--init", str(tmp_path / "nothing.pt"), "--out", str(tmp_path / "x")])
+    assert res.exit_code == 2 and "nothing.pt" in res.output and "does not exist" in res.output
 
 
 # -- semantic ---------------------------------------------------------------------------------------------------
@@ -238,30 +277,46 @@ def street40(tmp_path_factory):
     return root
 
 
-def test_tiny_network_learns_view_synthesis_and_a_dynamic_mask(street40, tmp_path):
-    """400 steps of the tiny DispNet (width 0.25) + PoseNet on a street with moving cars: the photometric error of
-    view synthesis with W = 1 falls, and the AUC of 1 - mask against the dynamic-object ground truth rises above
-    chance. The AUC is recomputed here from the checkpoint's masks over every frame (not the loop's 16 windows).
+@pytest.fixture(scope="module")
+def static_streets(tmp_path_factory):
+    """Two other 40-frame streets (seeds 2 and 3) at 64x208 with nothing moving: the depth pretraining data."""
+    root = tmp_path_factory.mktemp("train_static")
+    for seed in (2, 3):
+        synthetic.generate("street", root, frames=40, seed=seed, height=H, width=W, traffic=False)
+    return root
 
-    Measured on the 2-core CI machine: AUC 0.45 after 50 steps, 0.65 after 400; the issue's target is 0.7. The
-    limit is a known degenerate solution of monocular self-supervision: the car driving ahead at the camera's speed
-    is explained by infinite depth, so its photometric error, and hence its mask, stays like the background's
-    (leaving out the moving cars near the image's centre column, a third of the dynamic pixels, the AUC is 0.89)."""
+
+def test_tiny_network_learns_view_synthesis_and_a_dynamic_mask(street40, static_streets, tmp_path):
+    """The issue's acceptance test, trained as the paper trains (its depth network starts from vid2depth's weights
+    and trains on to learn the mask): 300 steps of the tiny DispNet (width 0.25) + PoseNet on two streets where
+    nothing moves, then 400 steps (--init) on the street with moving cars. The photometric error of view synthesis
+    with W = 1 falls in both stages, and the AUC of 1 - mask against the dynamic-object ground truth, recomputed
+    here from the checkpoint over every pixel of all 40 frames (not the loop's 16 windows), is at least 0.7.
+
+    Measured on the 2-core machine (2 min 20 s): AUC 0.744 (0.80 with training seed 1); the pretraining's
+    view-synthesis error 0.064 -> 0.045. From random weights, 400 steps on the traffic street alone reach 0.69 with
+    this stride and 0.65 with consecutive frames: the car driving ahead at the camera's speed is explained by
+    infinite depth (monocular self-supervision's degenerate solution), so its error and mask look like the
+    background's. It stays the limit after pretraining too (mean mask 0.82 on the cars within 25 px of the centre
+    column vs 0.78 static; 0.34 on the other moving cars)."""
     seqs = _seqs(street40)
-    p = TrainingParams(width=0.25, batch_size=4, epochs=4, steps_per_epoch=100, learning_rate=1e-3, mask_weight=0.05,
-                       translation_scale=1.0)
-    log = train("depth", seqs, p, tmp_path, progress=False).log
+    p = TrainingParams(width=0.25, batch_size=4, epochs=3, steps_per_epoch=100, learning_rate=1e-3, mask_weight=0.05,
+                       translation_scale=1.0, window_stride=STRIDE)
+    pre = train("depth", _seqs(static_streets), p, tmp_path / "pre", progress=False).log
+    assert pre["eval_photometric_unweighted"].iloc[-1] < 0.9 * pre["eval_photometric_unweighted"].iloc[0]
+    ft = dataclasses.replace(p, epochs=8, steps_per_epoch=50)
+    log = train("depth", seqs, ft, tmp_path / "ft", init=tmp_path / "pre", progress=False).log
     err = log["eval_photometric_unweighted"]
-    assert err.iloc[-1] < 0.9 * err.iloc[0]
-    net = build_dispnet(load_checkpoint(tmp_path))
+    assert err.iloc[-1] < 0.95 * err.iloc[0]
+    net = build_dispnet(load_checkpoint(tmp_path / "ft"))
     with torch.no_grad():
         img = torch.stack([torch.from_numpy(f.color).permute(2, 0, 1) for f in seqs[0]])
         mask = net(img)["mask"][:, 0].numpy()
     dynamic = np.stack([f.dynamic for f in seqs[0]])
     assert 0.05 < dynamic.mean() < 0.3
     auc = roc_auc(1.0 - mask, dynamic)
-    print(f"AUC of 1 - mask vs dynamic after {int(log['step'].iloc[-1])} steps: {auc:.3f}")
-    assert auc > 0.6
+    print(f"AUC of 1 - mask vs dynamic after {int(log['step'].iloc[-1])} fine-tuning steps: {auc:.3f}")
+    assert auc >= 0.7
 
 
 def test_semantic_training_reads_scannet_label_filt(tmp_path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import time
 from collections.abc import Callable, Sequence as Seq
 from dataclasses import asdict, dataclass
@@ -22,7 +23,7 @@ import torch
 from .. import __version__
 from ..atomic import atomic_write_text
 from ..datasets.base import Sequence
-from ..errors import ConfigError, FrontendEvalError
+from ..errors import ConfigError, DataError, FrontendEvalError
 from ..networks.checkpoint import LAST, load_checkpoint, save_checkpoint
 from ..runtime import resolve_device
 from .depth import DepthTask
@@ -92,6 +93,22 @@ def _check_resumable(saved: dict, model: str, params: TrainingParams, size: tupl
                           + " (use the same config, or another --out)")
 
 
+def _check_initialisable(saved: dict, task, path: str) -> None:
+    """DataError naming the checkpoint when its networks differ from the ones this run trains."""
+    own = task.checkpoint_content()
+    diffs = [f"{key} {saved.get(key)!r} vs {own[key]!r}"
+             for key in ("architecture", "pose_architecture", "class_names") if key in own and saved.get(key) != own[key]]
+    if diffs:
+        raise DataError(path, "cannot initialise this run from it: its networks differ in " + "; ".join(diffs)
+                              + " (set training.width to the checkpoint's, or train from scratch)")
+
+
+def _init_record(saved: dict) -> dict:
+    """What a run initialised from ``saved`` records about it (``init`` entry of its checkpoints)."""
+    return {"path": os.path.abspath(saved["path"]), "epoch": int(saved["epoch"]), "step": int(saved["step"]),
+            "data": dict(saved.get("data", {})), "resolution": list(saved["resolution"])}
+
+
 def _read_log(out_dir: Path, upto_epoch: int) -> list[dict]:
     """The rows of an existing losses.csv up to epoch ``upto_epoch`` (a resumed run rewrites what came later)."""
     path = out_dir / LOG_NAME
@@ -147,12 +164,17 @@ def train(
     *,
     device: str = "cpu",
     resume: bool = False,
+    init: str | Path | None = None,
     progress: bool = True,
     data_info: dict | None = None,
     echo: Callable[[str], None] | None = None,
 ) -> TrainResult:
     """Train the ``model`` ("depth": self-supervised DispNet + mask with PoseNet; "semantic": supervised DispNet)
-    on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism)."""
+    on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism).
+
+    ``init``: a checkpoint (file or training folder) of the same model and architecture whose weights a new run
+    starts from, as the paper fine-tunes from pretrained depth weights; the optimiser starts afresh and epochs count
+    from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -162,12 +184,18 @@ def train(
     optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
     last = out_dir / LAST
     start_epoch, step, rows = 0, 0, []
+    init_saved = load_checkpoint(init, model) if init is not None else None
+    init_info = _init_record(init_saved) if init_saved is not None else None
     if last.is_file():
         if not resume:
             raise ConfigError(f"{out_dir}: holds a training run already ({LAST}); pass --resume to continue it, "
                               "or choose another --out")
         saved = load_checkpoint(last)
         _check_resumable(saved, model, params, size, last)
+        if init_info is not None and (saved.get("init") or {}).get("path") != init_info["path"]:  # same start only
+            raise ConfigError(f"{last}: cannot resume with --init {init_info['path']}: the saved run started from "
+                              f"{(saved.get('init') or {}).get('path') or 'random weights'}")
+        init_info = saved.get("init")
         task.load(saved)
         if "optimizer" in saved:
             optimizer.load_state_dict(saved["optimizer"])
@@ -175,8 +203,14 @@ def train(
         rows = _read_log(out_dir, start_epoch)
         if echo:
             echo(f"resuming {last} after epoch {start_epoch} (step {step})")
-    elif resume and echo:
-        echo(f"nothing to resume in {out_dir}: starting a new run")
+    else:
+        if resume and echo:
+            echo(f"nothing to resume in {out_dir}: starting a new run")
+        if init_saved is not None:
+            _check_initialisable(init_saved, task, init_saved["path"])
+            task.load(init_saved)
+            if echo:
+                echo(f"initialised from {init_saved['path']} (epoch {init_saved['epoch']}, step {init_saved['step']})")
     out_dir.mkdir(parents=True, exist_ok=True)
 
     n = len(task.data)
@@ -210,7 +244,7 @@ def train(
         row.update(task.evaluate())
         rows.append(row)
         content = {"model": model, **task.checkpoint_content(), "resolution": [int(size[0]), int(size[1])],
-                   "epoch": epoch + 1, "step": step, "training": asdict(params), "data": info,
+                   "epoch": epoch + 1, "step": step, "training": asdict(params), "data": info, "init": init_info,
                    "frontend_eval_version": __version__}
         save_checkpoint(out_dir / f"epoch_{epoch + 1:04d}.pt", content)
         save_checkpoint(last, {**content, "optimizer": optimizer.state_dict()})

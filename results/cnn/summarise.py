@@ -10,11 +10,16 @@ import pandas as pd
 HERE = Path(__file__).resolve().parent
 RUNS = {
     "synthetic street s2, learned network (trained on s11, s12)": HERE / "synthetic/network/snippets.csv",
+    "synthetic street s2, learned network pretrained on static streets s21, s22, then s11, s12":
+        HERE / "synthetic_pretrained/network/snippets.csv",
     "synthetic street s2, simulated predictor (ground truth + noise)": HERE / "synthetic/simulated/snippets.csv",
     "KITTI sample, learned network (trained on the same 51 frames)": HERE / "kitti/network/snippets.csv",
     "KITTI sample, shared MVS prior (files, no mask)": HERE / "kitti/files_prior/snippets.csv",
 }
-TRAININGS = {"synthetic": HERE / "synthetic/losses.csv", "KITTI": HERE / "kitti/losses.csv"}
+TRAININGS = {"synthetic": HERE / "synthetic/losses.csv",
+             "synthetic pretraining (static streets)": HERE / "synthetic_pretrained/pretraining/losses.csv",
+             "synthetic after pretraining (--init)": HERE / "synthetic_pretrained/losses.csv",
+             "KITTI": HERE / "kitti/losses.csv"}
 
 
 def markdown(df: pd.DataFrame, index: bool = True) -> str:

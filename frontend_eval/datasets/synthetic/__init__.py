@@ -59,13 +59,14 @@ def _pose(R: np.ndarray, c: np.ndarray) -> np.ndarray:
 class _Job:
     """Everything needed to render and write any frame of one sequence (rebuilt identically in each worker)."""
 
-    def __init__(self, scene: str, out: Path, name: str, frames: int, seed: int, h: int, w: int, create: bool):
+    def __init__(self, scene: str, out: Path, name: str, frames: int, seed: int, h: int, w: int, create: bool,
+                 traffic: bool = True):
         self.scene, self.seed = scene, seed
         self.textures = TextureBank(stream(seed, "textures"))
         self.exposure = Exposure(stream(seed, "exposure"))
         if scene == "street":
             self.K = kitti_intrinsics(h, w)
-            self.sc = StreetScene(seed, frames)
+            self.sc = StreetScene(seed, frames, traffic=traffic)
             self.renderer = Renderer(self.K, h, w, self.textures, lambda d: sky_color(d, self.textures),
                                      CITYSCAPES_ID["sky"], light_dir=np.array([0.45, -0.8, 0.35]))
             self.writer = KittiWriter(out, name, self.K, create=create)
@@ -92,15 +93,18 @@ class _Job:
 
 def _worker(args: tuple) -> list[FrameRecord]:
     """Worker process: render and write the frames ``indices`` of a sequence."""
-    scene, out, name, frames, seed, h, w, indices = args
+    scene, out, name, frames, seed, h, w, traffic, indices = args
     cv2.setNumThreads(1)
-    job = _Job(scene, out, name, frames, seed, h, w, create=False)
+    job = _Job(scene, out, name, frames, seed, h, w, create=False, traffic=traffic)
     return [job.frame(i) for i in indices]
 
 
 def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | None = None, width: int | None = None,
-             name: str | None = None, workers: int | None = None) -> Path:
+             name: str | None = None, workers: int | None = None, traffic: bool = True) -> Path:
     """Render ``frames`` frames of ``scene`` ('street' or 'room') with ``seed`` into ``out``; return the sequence folder.
+
+    ``traffic=False`` (street only) leaves out the moving cars: the same road, scenery, parked cars and camera path
+    in a static world (``dynamic_gt`` all 0), e.g. for pretraining self-supervised depth where nothing moves.
 
     ``workers`` > 1 renders frames in that many spawned processes (the output is byte-identical; a script using it
     needs the usual ``if __name__ == "__main__":`` guard). Default 1: no subprocesses.
@@ -109,20 +113,22 @@ def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | 
         raise ValueError(f"unknown scene {scene!r} (use one of {', '.join(SCENES)})")
     if int(frames) < 1:
         raise ValueError(f"frames must be >= 1, got {frames}")
+    if not traffic and scene != "street":
+        raise ValueError(f"traffic=False applies to the street scene only, not {scene!r}")
     frames, seed = int(frames), int(seed)
     h0, w0 = DEFAULT_SIZE[scene]
     h, w = int(height or h0), int(width or w0)
     name = name or f"{scene}_s{seed}"
     out = Path(out)
     workers = 1 if workers is None else max(1, int(workers))
-    job = _Job(scene, out, name, frames, seed, h, w, create=True)
+    job = _Job(scene, out, name, frames, seed, h, w, create=True, traffic=bool(traffic))
     if workers == 1:
         records = [job.frame(i) for i in range(frames)]
     else:
         parts = [list(range(k, frames, workers)) for k in range(workers)]
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            results = list(pool.map(_worker, [(scene, out, name, frames, seed, h, w, idx) for idx in parts]))
+            results = list(pool.map(_worker, [(scene, out, name, frames, seed, h, w, bool(traffic), idx) for idx in parts]))
         records = [None] * frames
         for idx, recs in zip(parts, results):
             for i, rec in zip(idx, recs):
@@ -130,7 +136,7 @@ def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | 
     meta = {"generator": "frontend_eval.datasets.synthetic", "scene": scene, "seed": seed, "frames": frames,
             "height": h, "width": w, "noise_sigma": NOISE_SIGMA}
     if scene == "street":
-        meta.update(camera_height=CAM_HEIGHT, ground_plane={"normal": [0.0, -1.0, 0.0], "point": [0.0, CAM_HEIGHT, 0.0],
+        meta.update(traffic=bool(traffic), camera_height=CAM_HEIGHT, ground_plane={"normal": [0.0, -1.0, 0.0], "point": [0.0, CAM_HEIGHT, 0.0],
                                                              "frame": "the poses' world frame (= camera 0)"})
     else:
         meta.update(room_size_m=[job.sc.W, job.sc.D, job.sc.H], floor_plane={"normal": [0.0, 0.0, 1.0],

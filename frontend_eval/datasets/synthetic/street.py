@@ -9,7 +9,8 @@ never folds back on itself and any length works. Scenery is generated in 50 m ch
 stream, and only chunks within [-30, +190] m of the camera are kept and rendered: constant cost per frame (a
 chunk pops in 190-240 m ahead, a few pixels wide at 128x416: frames differ there only where depth disagrees).
 Moving cars: an overtaking stream in the inner lane, two oncoming streams (each lane at its own constant speed, so
-cars in a lane never collide) and a lead car 11-33 m ahead in the camera's lane.
+cars in a lane never collide) and a lead car 11-33 m ahead in the camera's lane; ``traffic=False`` leaves them all
+out (their random streams are still drawn, so road, scenery and camera path are those of the street with traffic).
 Render world: y down, ground plane y = 0, camera 1.65 m above it.
 """
 
@@ -337,8 +338,8 @@ class StreetScene:
 
     name = "street"
 
-    def __init__(self, seed: int, frames: int):
-        self.seed = seed
+    def __init__(self, seed: int, frames: int, traffic: bool = True):
+        self.seed, self.traffic_on = seed, traffic
         rng = stream(seed, "street-camera")
         speed = SmoothSignal(rng, (30.0, 150.0), 3)
         # Frame by frame (not one vector call): SIMD tails would make values depend on the sequence length.
@@ -370,8 +371,10 @@ class StreetScene:
         return self._chunks[k]
 
     def moving(self, i: int) -> list[tuple[MovingCar, np.ndarray, np.ndarray]]:
-        """(car, R, ground centre) of the moving cars near the camera at frame i."""
+        """(car, R, ground centre) of the moving cars near the camera at frame i (none without traffic)."""
         out = []
+        if not self.traffic_on:
+            return out
         for car, s in self.traffic.positions(i, float(self.cam_s[i])):
             R, c = self.path.frame(s, car.lane, reverse=car.direction < 0)
             out.append((car, R, c))
