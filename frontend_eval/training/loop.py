@@ -185,17 +185,17 @@ def train(
     last = out_dir / LAST
     start_epoch, step, rows = 0, 0, []
     init_saved = load_checkpoint(init, model) if init is not None else None
-    init_info = _init_record(init_saved) if init_saved is not None else None
+    init_info = None
     if last.is_file():
         if not resume:
             raise ConfigError(f"{out_dir}: holds a training run already ({LAST}); pass --resume to continue it, "
                               "or choose another --out")
         saved = load_checkpoint(last)
         _check_resumable(saved, model, params, size, last)
-        if init_info is not None and (saved.get("init") or {}).get("path") != init_info["path"]:  # same start only
-            raise ConfigError(f"{last}: cannot resume with --init {init_info['path']}: the saved run started from "
-                              f"{(saved.get('init') or {}).get('path') or 'random weights'}")
-        init_info = saved.get("init")
+        init_info, started = saved.get("init"), (saved.get("init") or {}).get("path")
+        if init_saved is not None and started != os.path.abspath(init_saved["path"]):
+            raise ConfigError(f"{last}: cannot resume with --init {init_saved['path']}: the saved run started from "
+                              f"{started or 'random weights'}")
         task.load(saved)
         if "optimizer" in saved:
             optimizer.load_state_dict(saved["optimizer"])
@@ -209,6 +209,7 @@ def train(
         if init_saved is not None:
             _check_initialisable(init_saved, task, init_saved["path"])
             task.load(init_saved)
+            init_info = _init_record(init_saved)
             if echo:
                 echo(f"initialised from {init_saved['path']} (epoch {init_saved['epoch']}, step {init_saved['step']})")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -115,20 +115,21 @@ def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | 
         raise ValueError(f"frames must be >= 1, got {frames}")
     if not traffic and scene != "street":
         raise ValueError(f"traffic=False applies to the street scene only, not {scene!r}")
-    frames, seed = int(frames), int(seed)
+    frames, seed, traffic = int(frames), int(seed), bool(traffic)
     h0, w0 = DEFAULT_SIZE[scene]
     h, w = int(height or h0), int(width or w0)
     name = name or f"{scene}_s{seed}"
     out = Path(out)
     workers = 1 if workers is None else max(1, int(workers))
-    job = _Job(scene, out, name, frames, seed, h, w, create=True, traffic=bool(traffic))
+    job = _Job(scene, out, name, frames, seed, h, w, create=True, traffic=traffic)
     if workers == 1:
         records = [job.frame(i) for i in range(frames)]
     else:
         parts = [list(range(k, frames, workers)) for k in range(workers)]
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            results = list(pool.map(_worker, [(scene, out, name, frames, seed, h, w, bool(traffic), idx) for idx in parts]))
+            jobs = [(scene, out, name, frames, seed, h, w, traffic, idx) for idx in parts]
+            results = list(pool.map(_worker, jobs))
         records = [None] * frames
         for idx, recs in zip(parts, results):
             for i, rec in zip(idx, recs):
@@ -136,8 +137,9 @@ def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | 
     meta = {"generator": "frontend_eval.datasets.synthetic", "scene": scene, "seed": seed, "frames": frames,
             "height": h, "width": w, "noise_sigma": NOISE_SIGMA}
     if scene == "street":
-        meta.update(traffic=bool(traffic), camera_height=CAM_HEIGHT, ground_plane={"normal": [0.0, -1.0, 0.0], "point": [0.0, CAM_HEIGHT, 0.0],
-                                                             "frame": "the poses' world frame (= camera 0)"})
+        meta.update(traffic=traffic, camera_height=CAM_HEIGHT,
+                    ground_plane={"normal": [0.0, -1.0, 0.0], "point": [0.0, CAM_HEIGHT, 0.0],
+                                  "frame": "the poses' world frame (= camera 0)"})
     else:
         meta.update(room_size_m=[job.sc.W, job.sc.D, job.sc.H], floor_plane={"normal": [0.0, 0.0, 1.0],
                                                                               "point": [0.0, 0.0, 0.0]})
