@@ -217,7 +217,7 @@ def test_cli_train_then_resume(street, tmp_path):
     assert res.exit_code == 0, res.output
     assert load_checkpoint(tmp_path / "ft")["init"]["epoch"] == 2
     res = CliRunner().invoke(main, more + ["--init", str(tmp_path / "nothing.pt"), "--out", str(tmp_path / "x")])
-    assert res.exit_code == 2 and "nothing.pt" in res.output and "does not exist" in res.output
+    assert res.exit_code == 2 and "nothing.pt" in res.output and "--init checkpoint does not exist" in res.output
 
 
 # -- semantic ---------------------------------------------------------------------------------------------------

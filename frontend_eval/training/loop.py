@@ -184,6 +184,9 @@ def train(
     optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
     last = out_dir / LAST
     start_epoch, step, rows = 0, 0, []
+    if init is not None and not Path(init).exists():
+        raise DataError(init, "the --init checkpoint does not exist (give a `frontend-eval train` checkpoint file "
+                              "or output folder)")
     init_saved = load_checkpoint(init, model) if init is not None else None
     init_info = None
     if last.is_file():
