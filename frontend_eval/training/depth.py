@@ -41,15 +41,15 @@ class DepthTask:
     def parameters(self):
         return list(self.depth.parameters()) + list(self.pose.parameters())
 
+    def architecture(self) -> dict:
+        """What a checkpoint must match to initialise these networks: their configs (no label set)."""
+        return {"architecture": self.depth.config, "pose_architecture": self.pose.config, "class_names": None}
+
     def checkpoint_content(self) -> dict:
         """The networks' architecture and weights (CPU tensors) for a checkpoint."""
-        return {
-            "architecture": self.depth.config,
-            "state_dict": {k: v.detach().cpu() for k, v in self.depth.state_dict().items()},
-            "pose_architecture": self.pose.config,
-            "pose_state_dict": {k: v.detach().cpu() for k, v in self.pose.state_dict().items()},
-            "class_names": None,
-        }
+        return {**self.architecture(),
+                "state_dict": {k: v.detach().cpu() for k, v in self.depth.state_dict().items()},
+                "pose_state_dict": {k: v.detach().cpu() for k, v in self.pose.state_dict().items()}}
 
     def load(self, data: dict) -> None:
         """Weights from a checkpoint written by ``checkpoint_content``."""

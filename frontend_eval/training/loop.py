@@ -95,9 +95,7 @@ def _check_resumable(saved: dict, model: str, params: TrainingParams, size: tupl
 
 def _check_initialisable(saved: dict, task, path: str) -> None:
     """DataError naming the checkpoint when its networks differ from the ones this run trains."""
-    own = task.checkpoint_content()
-    diffs = [f"{key} {saved.get(key)!r} vs {own[key]!r}"
-             for key in ("architecture", "pose_architecture", "class_names") if key in own and saved.get(key) != own[key]]
+    diffs = [f"{key} {saved.get(key)!r} vs {v!r}" for key, v in task.architecture().items() if saved.get(key) != v]
     if diffs:
         raise DataError(path, "cannot initialise this run from it: its networks differ in " + "; ".join(diffs)
                               + " (set training.width to the checkpoint's, or train from scratch)")

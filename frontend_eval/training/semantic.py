@@ -47,11 +47,14 @@ class SemanticTask:
     def parameters(self):
         return list(self.net.parameters())
 
+    def architecture(self) -> dict:
+        """What a checkpoint must match to initialise this network: its config and label set."""
+        return {"architecture": self.net.config, "class_names": list(self.data.class_names)}
+
     def checkpoint_content(self) -> dict:
         """Architecture, weights (CPU) and label set for a checkpoint."""
-        return {"architecture": self.net.config,
-                "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
-                "class_names": list(self.data.class_names)}
+        return {**self.architecture(),
+                "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()}}
 
     def load(self, data: dict) -> None:
         self.net.load_state_dict(data["state_dict"])
