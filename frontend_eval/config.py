@@ -2,7 +2,9 @@
 training of the CNNs.
 
 ``load_config(path)`` reads a YAML file over the defaults; an unknown key anywhere is rejected by its dotted name.
-``configs/kitti.yaml``, ``configs/scannet.yaml`` and ``configs/synthetic.yaml`` hold the presets.
+The presets (kitti, scannet, synthetic) live in this module (``PRESET_OVERRIDES``), so an installed package has them
+wherever it is installed; the repository's ``configs/*.yaml`` are generated from the same table (with every key's
+meaning and unit) by ``python -m frontend_eval.config``, and a test checks they agree.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from .predictors.sensor import SensorPredictorParams
 from .predictors.simulated import SimulatedPredictorParams
 from .training.params import TrainingParams
 
+#: The repository's configs/ folder (the generated copies of the presets); absent in an installed package.
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 PRESETS = ("kitti", "scannet", "synthetic")
 
@@ -74,22 +77,24 @@ def config_from_dict(data: dict, source: str = "config") -> Config:
 
 
 def load_config(path: str | Path | None = None) -> Config:
-    """Read a YAML config file (a path, or a preset name: kitti, scannet, synthetic); None gives the defaults."""
+    """Read a YAML config file, or a preset by name (kitti, scannet, synthetic: built in, no file needed; a file of
+    that name in the working folder wins); None gives the defaults."""
     if path is None:
         return Config()
     p = Path(path)
     if not p.exists() and str(path) in PRESETS:
-        p = CONFIG_DIR / f"{path}.yaml"
-        if not p.is_file():
-            raise ConfigError(f"{p}: preset config not found (is the repository's configs/ folder there?)")
+        return preset(str(path))
     return config_from_dict(load_yaml(p), source=str(p))
 
 
+def preset_name_for(kind: str) -> str:
+    """The preset of a dataset kind when the user gives no --config: scannet for ScanNet / TUM, kitti otherwise."""
+    return "scannet" if kind in ("scannet", "tum") else "kitti"
+
+
 def default_config_for(kind: str) -> Config:
-    """The preset for a dataset kind when the user gives no --config (ScanNet/TUM: scannet, else kitti)."""
-    name = "scannet" if kind in ("scannet", "tum") else "kitti"
-    p = CONFIG_DIR / f"{name}.yaml"
-    return load_config(p) if p.is_file() else Config()
+    """The preset for a dataset kind when the user gives no --config (``preset_name_for``), never a silent default."""
+    return preset(preset_name_for(kind))
 
 
 def dump_config(cfg: Config) -> str:
@@ -149,6 +154,26 @@ def write_presets(folder: str | Path = CONFIG_DIR) -> list[Path]:
     return out
 
 
-if __name__ == "__main__":  # pragma: no cover
-    for p in write_presets():
+def main(argv: list[str] | None = None) -> int:
+    """``python -m frontend_eval.config [--print NAME | --out DIR]``: print one preset as annotated YAML (a start for
+    your own config), or write them all (default: the repository's configs/ folder, in a checkout)."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m frontend_eval.config", description=main.__doc__)
+    ap.add_argument("--print", dest="name", choices=list(PRESET_OVERRIDES), help="print this preset's YAML")
+    ap.add_argument("--out", default=None, help="folder to write every preset into")
+    args = ap.parse_args(argv)
+    if args.name:
+        sys.stdout.write(preset_yaml(args.name))
+        return 0
+    out = Path(args.out) if args.out else CONFIG_DIR
+    if args.out is None and not (CONFIG_DIR.parent / "pyproject.toml").is_file():
+        ap.error("not in a repository checkout: give --out DIR, or --print NAME")
+    for p in write_presets(out):
         print(f"wrote {p}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

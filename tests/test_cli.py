@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from cli.main import main
+from frontend_eval.cli.main import main
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 SAMPLE = SHARED / "data" / "kitti_odometry_sample"
@@ -169,6 +169,6 @@ def test_evaluate_bad_inputs_give_one_line_and_exit_2(tmp_path):
 
 
 def test_console_script_reports_bad_folder_with_exit_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "cli.main", "info", str(tmp_path)], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "frontend_eval.cli.main", "info", str(tmp_path)], capture_output=True, text=True)
     assert proc.returncode == 2
     assert str(tmp_path) in proc.stderr and "Traceback" not in proc.stderr

@@ -12,7 +12,7 @@ import torch
 from click.testing import CliRunner
 from torch import nn
 
-from cli.main import main
+from frontend_eval.cli.main import main
 from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.networks.checkpoint import (

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from cli.main import main
+from frontend_eval.cli.main import main
 from frontend_eval.datasets.synthetic import generate
 from frontend_eval.reporting.tables import read_snippets
 from frontend_eval.trajectory_io import read_tum_trajectory

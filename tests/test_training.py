@@ -12,7 +12,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from cli.main import main
+from frontend_eval.cli.main import main
 from frontend_eval.datasets import open_dataset, synthetic
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.evaluation.auc import roc_auc
