@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import functools
+import os
+import shlex
 import sys
 
 import click
 
-from frontend_eval.errors import FrontendEvalError
+from frontend_eval.errors import FrontendEvalError, RunInterrupted, describe
 
 EXIT_BAD_INPUT = 2
+#: Exit status after SIGINT (128 + 2), as a shell reports a process stopped by Ctrl-C.
+EXIT_INTERRUPTED = 130
 
 
 def fail(message: str) -> None:
@@ -19,7 +23,9 @@ def fail(message: str) -> None:
 
 
 def handle_errors(func):
-    """Turn the tool's own errors (bad files, bad config) into one line on stderr and exit status 2."""
+    """Turn the tool's own errors (bad files, bad config) and the file system's (no space, no permission) into one
+    line on stderr and exit status 2; an interrupted run says how to resume it and exits 128 + the signal's number
+    (130 for Ctrl-C). FRONTEND_EVAL_DEBUG=1 shows the traceback of a file system error instead."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
@@ -27,8 +33,43 @@ def handle_errors(func):
             return func(*args, **kwargs)
         except FrontendEvalError as exc:
             fail(str(exc))
+        except RunInterrupted as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(128 + exc.signum)
+        except KeyboardInterrupt:
+            click.echo("error: interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        except OSError as exc:
+            if os.environ.get("FRONTEND_EVAL_DEBUG"):
+                raise
+            where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+            fail(f"{where}{exc.strerror or describe(exc)}")
 
     return wrapper
+
+
+def command_line(ctx: click.Context, always: dict[str, object] | None = None) -> str:
+    """The command as a user would type it again: the options given on the command line, then ``always`` (option
+    name -> value; True for a flag), e.g. to say how a run is resumed."""
+    parts = ["frontend-eval", ctx.info_name or ctx.command.name]
+    always = dict(always or {})
+    for param in ctx.command.params:
+        if not isinstance(param, click.Option) or param.name in always:
+            continue
+        if ctx.get_parameter_source(param.name) not in (click.core.ParameterSource.COMMANDLINE,
+                                                        click.core.ParameterSource.ENVIRONMENT):
+            continue
+        value = ctx.params.get(param.name)
+        opt = max(param.opts, key=len)
+        if param.is_flag:
+            if value:
+                parts.append(opt)
+        elif value is not None:
+            parts += [opt, str(value)]
+    for name, value in always.items():
+        opt = next((max(p.opts, key=len) for p in ctx.command.params if p.name == name), f"--{name}")
+        parts += [opt] if value is True else [opt, str(value)]
+    return shlex.join(parts)
 
 
 def open_sequences(root: str, config_path: str | None, kind: str | None, sequences: str | None):

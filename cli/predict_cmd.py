@@ -105,7 +105,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
     from tqdm import tqdm
 
     from frontend_eval import __version__
-    from frontend_eval.atomic import atomic_write_text
+    from frontend_eval.atomic import atomic_write_text, writable_folder
     from frontend_eval.errors import ConfigError, DataError
     from frontend_eval.predictors import NetworkPredictorParams, make_predictor
     from frontend_eval.runtime import resolve_device
@@ -131,7 +131,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
         chunk = int(batch_size or 8)
     predictor = make_predictor(spec, None, params=params)
     source = _source_of(predictor, params)
-    out = Path(out_dir)
+    out = writable_folder(out_dir, "predictions folder")
     summary = []
     for seq in seqs:
         predictor.check(seq)

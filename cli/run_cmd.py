@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .common import handle_errors
+from .common import command_line, handle_errors
 
 ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
 
@@ -37,8 +37,9 @@ ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=str), default=None,
               help="Run folder [default: runs/embedded, or runs/<data folder name>].")
+@click.pass_context
 @handle_errors
-def run(config_path, root, kind, sequences, settings, methods, predictor_spec, snippet_length, protocol, workers,
+def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_spec, snippet_length, protocol, workers,
         device, resume, quiet, out_dir):
     """Sweep the paper's five settings (and the ORB baseline) over every snippet of a dataset folder, score them
     (Zhou ATE, sim(3) ATE, mIoU) and write the paper's Tables I-IV, plots and per-snippet numbers.
@@ -53,8 +54,14 @@ def run(config_path, root, kind, sequences, settings, methods, predictor_spec, s
     RUN/trajectories/...        per snippet in TUM format (evo_ape reads them), ground truth beside
     RUN/tables/                 Tables I-IV as Markdown, LaTeX (booktabs) and CSV
     RUN/figures/                ATE distributions, the outlier-mask figure, trajectories and point clouds
-    RUN/config.yaml, versions.json
+    RUN/manifest.json           status (complete / partial / failed), checksums; parts/ per unit
+    RUN/config.yaml, inputs.json, versions.json
+
+    \b
+    Ctrl-C (or SIGTERM) keeps every finished unit, marks the tables partial and exits 130 (143);
+    the same command with --resume computes only what is missing, from the same config and inputs.
     """
+    from frontend_eval.atomic import writable_folder
     from frontend_eval.config import default_config_for, load_config
     from frontend_eval.datasets import open_dataset
     from frontend_eval.errors import ConfigError
@@ -73,6 +80,8 @@ def run(config_path, root, kind, sequences, settings, methods, predictor_spec, s
     resolve_device(device)
     cfg = load_config(config_path) if config_path else None
     seq_names = parse_sequences(sequences)
+    out_dir = out_dir or ("runs/embedded" if root is None else f"runs/{Path(root).resolve().name}")
+    writable_folder(out_dir, "run folder")  # before the embedded sets are rendered or any data is read
     if root is None:
         if seq_names:
             raise ConfigError("--sequences needs --data (the embedded default runs its own sequences)")
@@ -80,17 +89,16 @@ def run(config_path, root, kind, sequences, settings, methods, predictor_spec, s
         sources = [Source(str(sets["street"]), "kitti_odometry", cfg or load_config("synthetic"), predictor_spec,
                           label="street"),
                    Source(str(sets["room"]), "scannet", cfg or load_config("scannet"), predictor_spec, label="room")]
-        out_dir = out_dir or "runs/embedded"
     else:
         size = None if cfg is None or cfg.dataset.height is None else (cfg.dataset.height, cfg.dataset.width)
         ds = open_dataset(root, kind=kind or (cfg.dataset.kind if cfg else None), size=size)
         sources = [Source(str(root), ds.kind, cfg or default_config_for(ds.kind), predictor_spec, seq_names,
                           label=Path(root).resolve().name)]
-        out_dir = out_dir or f"runs/{Path(root).resolve().name}"
     keep_freed_memory_for_reuse()
     opts = SweepOptions(tuple(setting_names), tuple(method_names), protocol, snippet_length, workers, device, quiet)
-    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume,
-                                 echo=None if quiet else (lambda m: click.echo(m, err=True)))
+    resume_command = command_line(ctx, {"out_dir": out_dir, "resume": True})
+    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume, echo=lambda m: click.echo(m, err=True),
+                                 resume_command=resume_command)
     click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
     n_failed = int(snip["failed"].sum())
     click.echo(f"{len(snip)} snippet results ({n_failed} failed) in {out_dir} ({n_run} batches run now)", err=True)
@@ -100,14 +108,26 @@ def run(config_path, root, kind, sequences, settings, methods, predictor_spec, s
 @click.argument("run_dir", type=click.Path(file_okay=False, path_type=str))
 @handle_errors
 def table(run_dir):
-    """Rebuild the tables and plots of RUN_DIR from its snippets.csv (and segmentation.csv) and print them."""
+    """Rebuild the tables and plots of RUN_DIR from its snippets.csv (and segmentation.csv) and print them.
+
+    \b
+    Every file is checked against the run's manifests first: a part that fails its check is an error naming it
+    (`run --resume` computes it again); a snippets.csv that does not match is rebuilt from the verified parts.
+    A run that did not finish gets tables headed 'partial: N of M units'."""
     from frontend_eval.reporting import tables
-    from frontend_eval.sweep.store import read_run
+    from frontend_eval.sweep.lock import RunLock
+    from frontend_eval.sweep.store import load_run
     from frontend_eval.sweep.sweep import write_reports
 
-    snip, seg = read_run(run_dir)
-    write_reports(Path(run_dir), snip, seg)
-    click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
+    if not Path(run_dir).is_dir():
+        raise click.BadParameter(f"{run_dir}: no such folder", param_hint="RUN_DIR")
+    echo = lambda m: click.echo(m, err=True)  # noqa: E731
+    with RunLock(run_dir, echo=echo, purpose="table"):
+        snip, seg, note = load_run(run_dir, echo=echo, write=True)
+        write_reports(Path(run_dir), snip, seg, note)
+    if note:
+        echo(f"{run_dir}: {note}")
+    click.echo(tables.format_all_markdown(tables.build_tables(snip, seg), note))
 
 
 @click.command()
@@ -118,9 +138,13 @@ def compare(run_a, run_b):
     """Per protocol, sequence, method and setting: mean ATEs of RUN_A and RUN_B, their differences (B - A) and the
     failed counts (a regression check)."""
     from frontend_eval.reporting import tables
-    from frontend_eval.sweep.store import read_run
+    from frontend_eval.sweep.store import load_run
 
-    a, _ = read_run(run_a)
-    b, _ = read_run(run_b)
-    diff = tables.compare_runs(a, b)
+    runs = []
+    for run_dir in (run_a, run_b):
+        snip, _, note = load_run(run_dir, echo=lambda m: click.echo(f"warning: {m}", err=True))
+        if note:
+            click.echo(f"warning: {run_dir}: {note}", err=True)
+        runs.append(snip)
+    diff = tables.compare_runs(*runs, names=(run_a, run_b))
     click.echo(diff.to_string(index=False, float_format=lambda x: f"{x:.4f}"))

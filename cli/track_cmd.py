@@ -36,6 +36,7 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
       frontend-eval synth --scene street --frames 40 --seed 1 /tmp/s
       frontend-eval track --data /tmp/s --setting full --predictor simulated --out /tmp/track
     """
+    from frontend_eval.atomic import writable_folder
     from frontend_eval.config import default_config_for, load_config
     from frontend_eval.datasets import open_dataset
     from frontend_eval.frontend.settings import get_setting
@@ -65,6 +66,7 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
         params = cfg.predictor.network
         params = dataclasses.replace(params, device=params.device or str(dev))
     predictor = make_predictor(predictor_spec, seq, params=params)
+    writable_folder(out_dir)
     click.echo(f"tracking {seq.name} ({len(seq)} frames, {seq.height}x{seq.width}) setting {setting_obj.name} "
                f"({setting_obj.label}), predictor {predictor.name}, device {dev}", err=True)
     out = track_sequence(seq, setting_obj, predictor, cfg, out_dir, start=start, frames=frames, device=dev)

@@ -47,11 +47,13 @@ def train(config_path, root, sequences, kind, model, epochs, steps_per_epoch, de
       frontend-eval train --config synthetic --data /tmp/static --epochs 3 --out /tmp/pre
       frontend-eval train --config synthetic --data /tmp/s --epochs 2 --init /tmp/pre --out /tmp/ckpt
     """
+    from frontend_eval.atomic import writable_folder
     from frontend_eval.runtime import resolve_device
     from frontend_eval.training import train as run_training
 
     resolve_device(device)
     cfg, seqs = open_sequences(root, config_path, kind, sequences)
+    writable_folder(out_dir, "training folder")
     params = cfg.training
     overrides = {k: v for k, v in (("epochs", epochs), ("steps_per_epoch", steps_per_epoch)) if v is not None}
     if overrides:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 
@@ -20,6 +21,10 @@ class DataError(FrontendEvalError):
         self.line = line
         self.message = message
         super().__init__(str(self))
+
+    def __reduce__(self):
+        """Pickle by the constructor's arguments (a worker process's error reaches the driver intact)."""
+        return (type(self), (self.path, self.message, self.line))
 
     def __str__(self) -> str:
         where = ""
@@ -43,3 +48,22 @@ def describe(exc: BaseException) -> str:
     """'ExcType: first line of its message' (or just the type), for one-line errors that wrap another."""
     text = str(exc).strip()
     return f"{exc.__class__.__name__}: {text.splitlines()[0]}" if text else exc.__class__.__name__
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived (``signum`` says which)."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signum)
+        self.signum = int(signum)
+
+
+class RunInterrupted(Exception):
+    """A sweep stopped by a signal after saving what finished: ``done`` of ``total`` units, ``resume_command``."""
+
+    def __init__(self, run: Path, done: int, total: int, resume_command: str, signum: int = signal.SIGINT):
+        self.run, self.done, self.total = Path(run), int(done), int(total)
+        self.resume_command, self.signum = resume_command, int(signum)
+        name = signal.Signals(self.signum).name
+        super().__init__(f"interrupted ({name}): {done} of {total} units of work are saved in {run} and its tables "
+                         f"are marked partial; finish the run with: {resume_command}")

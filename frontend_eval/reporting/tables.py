@@ -437,15 +437,22 @@ def build_tables(df: pd.DataFrame | None, seg_df: pd.DataFrame | None = None) ->
     return [t for t in out if t is not None]
 
 
-def format_all_markdown(tables: list[Table]) -> str:
-    """All tables' Markdown, separated by blank lines (a note when there is none)."""
+def note_markdown(note: str) -> str:
+    """The Markdown line that heads the tables of a run that is not complete ('' for no note)."""
+    return f"> **{_escape_md(note)}** (these tables hold only the finished units)\n\n" if note else ""
+
+
+def format_all_markdown(tables: list[Table], note: str = "") -> str:
+    """All tables' Markdown, separated by blank lines (a note when there is none), headed by ``note`` if any."""
     if not tables:
-        return "No tables: the results have no rows for any of Tables I-IV.\n"
-    return "\n".join(t.to_markdown() for t in tables)
+        return note_markdown(note) + "No tables: the results have no rows for any of Tables I-IV.\n"
+    return note_markdown(note) + "\n".join(t.to_markdown() for t in tables)
 
 
-def write_tables(df: pd.DataFrame | None, seg_df: pd.DataFrame | None, out_dir: str | Path) -> dict[str, list[Path]]:
-    """Write ``tableN.md/.tex/.csv`` for each table present and ``tables.md`` with all of them, each atomically.
+def write_tables(df: pd.DataFrame | None, seg_df: pd.DataFrame | None, out_dir: str | Path,
+                 note: str = "") -> dict[str, list[Path]]:
+    """Write ``tableN.md/.tex/.csv`` for each table present and ``tables.md`` with all of them, each atomically;
+    with a ``note`` (a run that is not complete: 'partial: 3 of 10 units') the Markdown and LaTeX files start with it.
 
     Returns {table name: [md, tex, csv paths]} plus {"tables": [tables.md]}. Files of tables absent from this data
     (from an earlier run into the same folder) are not removed.
@@ -453,13 +460,14 @@ def write_tables(df: pd.DataFrame | None, seg_df: pd.DataFrame | None, out_dir: 
     out = Path(out_dir)
     tables = build_tables(df, seg_df)
     written: dict[str, list[Path]] = {}
+    tex_note = "".join(f"% {line}\n" for line in note.splitlines()) if note else ""
     for t in tables:
         paths = [out / f"{t.name}.md", out / f"{t.name}.tex", out / f"{t.name}.csv"]
-        atomic_write_text(paths[0], t.to_markdown())
-        atomic_write_text(paths[1], t.to_latex())
+        atomic_write_text(paths[0], note_markdown(note) + t.to_markdown())
+        atomic_write_text(paths[1], tex_note + t.to_latex())
         t.to_csv(paths[2])
         written[t.name] = paths
-    atomic_write_text(out / "tables.md", format_all_markdown(tables))
+    atomic_write_text(out / "tables.md", format_all_markdown(tables, note))
     written["tables"] = [out / "tables.md"]
     return written
 
@@ -468,15 +476,29 @@ def write_tables(df: pd.DataFrame | None, seg_df: pd.DataFrame | None, out_dir: 
 # Comparing two runs
 
 
-def compare_runs(df_a: pd.DataFrame, df_b: pd.DataFrame) -> pd.DataFrame:
+def compare_runs(df_a: pd.DataFrame, df_b: pd.DataFrame, names: tuple[str, str] = ("A", "B")) -> pd.DataFrame:
     """Per (protocol, sequence, method, setting): mean Zhou ATE and sim(3) ATE of runs A and B, B - A, counts.
 
     Means are over the non-failed finite values (as in the tables). Columns: the four keys, ``zhou_ate_a``,
     ``zhou_ate_b``, ``zhou_ate_diff`` (B - A; positive = B worse), the same for ``sim3_ate``, ``n_a``/``n_b``
     (rows) and ``failed_a``/``failed_b`` (rows with failed True). A key present in one run only gets NaN means
-    and zero counts for the other (an outer join), so a dropped or added configuration shows up.
+    and zero counts for the other (an outer join), so a dropped or added configuration shows up. Runs with no
+    (protocol, sequence) in common are a ConfigError naming both runs' sequences: nothing could be compared.
     """
+    from ..errors import ConfigError
+
     keys = ["protocol", "sequence", "method", "setting"]
+
+    def sequences(df: pd.DataFrame) -> set[tuple[str, str]]:
+        df = _normalise(df)
+        return set(zip(df["protocol"], df["sequence"])) if len(df) else set()
+
+    seq_a, seq_b = sequences(df_a), sequences(df_b)
+    if not seq_a & seq_b:
+        def listing(s):
+            return ", ".join(f"{q} ({p})" for p, q in sorted(s)) or "no rows"
+        raise ConfigError(f"{names[0]} and {names[1]} have no sequence in common, so nothing can be compared "
+                          f"({names[0]}: {listing(seq_a)}; {names[1]}: {listing(seq_b)})")
 
     def per_run(df: pd.DataFrame) -> pd.DataFrame:
         df = _normalise(df)

@@ -3,6 +3,7 @@ that bad names, folders or predictions fail before any long work starts."""
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 from ..config import Config
@@ -65,22 +66,32 @@ def protocol_of(protocol: str, length: int) -> str:
     return "kitti_snippets" if length <= KITTI_MAX_LENGTH else "scannet_snippets"
 
 
+def warn_repeats(names: list[str], what: str, spec: str) -> list[str]:
+    """``names`` without repeats, in order, with a warning naming each name given more than once in ``spec``."""
+    unique = list(dict.fromkeys(names))
+    for n in unique:
+        if names.count(n) > 1:
+            warnings.warn(f"{what} {n!r} is given {names.count(n)} times in {spec!r}: it runs once", UserWarning,
+                          stacklevel=3)
+    return unique
+
+
 def parse_methods(spec: str) -> list[str]:
-    """A comma-separated method list, checked (ConfigError naming an unknown one)."""
+    """A comma-separated method list, checked (ConfigError naming an unknown one; a repeat warns)."""
     names = [m.strip() for m in spec.split(",") if m.strip()]
     if not names:
         raise ConfigError(f"no method given (valid: {', '.join(METHODS)})")
     for m in names:
         if m not in METHODS:
             raise ConfigError(f"unknown method {m!r} (valid: {', '.join(METHODS)})")
-    return list(dict.fromkeys(names))
+    return warn_repeats(names, "method", spec)
 
 
 def parse_sequences(spec: str | None) -> tuple[str, ...]:
-    """'09,10' -> ('09', '10'); None or '' -> () (all)."""
+    """'09,10' -> ('09', '10'); None or '' -> () (all); a repeat warns."""
     if not spec:
         return ()
-    return tuple(dict.fromkeys(s.strip() for s in spec.split(",") if s.strip()))
+    return tuple(warn_repeats([s.strip() for s in spec.split(",") if s.strip()], "sequence", spec))
 
 
 def plan_units(sources: list[Source], settings: list[str], methods: list[str], protocol: str,
@@ -93,6 +104,7 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
         raise ConfigError(f"unknown protocol {protocol!r} (valid: {', '.join(PROTOCOLS)})")
     parse_settings(",".join(settings))
     units: list[Unit] = []
+    too_short: list[str] = []  # "name (N frames)" of sequences no snippet fits in
     for si, src in enumerate(sources):
         ds = open_dataset(src.root, kind=src.kind, size=src.size)
         names = list(src.sequences) or ds.sequence_names
@@ -113,6 +125,7 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
             else:
                 starts = [s.start for s in make_snippets(seq, L, ev.snippet_stride)]
                 if not starts:
+                    too_short.append(f"{label}/{name} has {len(seq)} frames, a snippet {L}")
                     continue
                 bs = ev.batch_size
                 starts_batches = [tuple(starts[i : i + bs]) for i in range(0, len(starts), bs)]
@@ -122,6 +135,11 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
                 for method in methods:
                     for setting in (settings if method == "frontend" else [""]):
                         units.append(Unit(si, proto, label, name, method, setting, length, batch))
+    if too_short and not units:
+        raise ConfigError(f"no snippet fits in any sequence: {'; '.join(too_short)} (snippets are valid frames in "
+                          "a row: frames without a ground-truth pose break them): use a shorter --snippet-length")
+    if too_short:
+        warnings.warn(f"no snippet fits in {'; '.join(too_short)}: skipped", UserWarning, stacklevel=2)
     return units
 
 

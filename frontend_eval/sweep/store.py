@@ -1,31 +1,42 @@
 """The RUN folder of a sweep, written as the work finishes so that a killed run loses at most the batches in
-flight and ``--resume`` computes only what is missing.
+flight and ``--resume`` computes only what is missing, from the same configuration and the same inputs.
 
-RUN/parts/<unit key>.csv         the rows of one finished unit (written last, atomically: its presence = done)
+RUN/parts/<unit key>.csv         the rows of one finished unit
 RUN/parts/<unit key>.seg.csv     its segmentation counts (when it has semantics)
+RUN/parts/<unit key>.manifest.json   written last: checksums and row counts of the two files above and of the
+                                 unit's trajectories, and of the configuration and inputs (its presence and a
+                                 match of every checksum = the unit is done; see ``manifest``)
 RUN/trajectories/<protocol>/<dataset>/<sequence>/<method[-setting]>/<start>.txt   TUM format, camera-to-first
                                  camera (the snippet's ground truth beside it in .../gt/<start>.txt): evo_ape reads both
-RUN/snippets.csv (+ .parquet with pyarrow), RUN/segmentation.csv   all parts, merged in a fixed order
-RUN/config.yaml, RUN/versions.json   the resolved configuration(s) and package versions, git commit, device
+RUN/snippets.csv (+ .parquet with pyarrow), RUN/segmentation.csv   all verified parts, merged in a fixed order
+RUN/manifest.json                the run's status (running / complete / partial / failed), units planned and done,
+                                 checksums of snippets.csv and segmentation.csv, the command that resumes it
+RUN/config.yaml, RUN/inputs.json, RUN/versions.json   the resolved configuration, the inputs' fingerprint, package
+                                 versions, git commit, device
+RUN/.lock                        while a process works in the folder (see ``lock``)
 """
 
 from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ..atomic import atomic_write_text
-from ..errors import ConfigError
+from ..errors import ConfigError, DataError
 from ..reporting.tables import read_segmentation, read_snippets
 from ..trajectory_io import write_tum_trajectory
+from . import manifest as M
+from .fingerprint import describe_changes, fingerprint_sha256
 from .metrics import COLUMNS, SEG_COLUMNS
 from .plan import Unit, _safe
 
 SORT = ["protocol", "dataset", "sequence", "method", "setting", "start"]
+SEG_SORT = ["protocol", "sequence", "method", "setting", "start", "labels", "cls"]
 
 
 def frame_csv(df: pd.DataFrame) -> str:
@@ -34,34 +45,92 @@ def frame_csv(df: pd.DataFrame) -> str:
 
 
 class RunStore:
-    """One RUN folder (see the module docstring)."""
+    """One RUN folder being written by a sweep (see the module docstring).
 
-    def __init__(self, out: str | Path, config_text: str, versions: dict, resume: bool):
+    Opening it checks that a folder already holding a run is only continued with ``resume``, and then only with the
+    same configuration (``config.yaml``, and the checksum every part and the run manifest carry, so deleting
+    config.yaml does not help) and the same inputs (``inputs.json``'s fingerprint); parts that fail their check are
+    removed, named through ``echo``, and computed again.
+    """
+
+    def __init__(self, out: str | Path, config_text: str, versions: dict, resume: bool, units: list[Unit],
+                 inputs: dict, resume_command: str = "", echo=None):
         self.out = Path(out)
         self.parts = self.out / "parts"
-        cfg_path = self.out / "config.yaml"
-        has_parts = self.parts.is_dir() and any(self.parts.glob("*.csv"))
-        if has_parts and not resume:
+        self.echo = echo or (lambda m: None)
+        self.config_sha256 = M.sha256_text(config_text)
+        self.inputs = inputs
+        self.inputs_sha256 = fingerprint_sha256(inputs)
+        self.keys = [u.key for u in units]
+        self.resume_command = resume_command
+        on_disk = M.part_keys_on_disk(self.parts)
+        holds_run = bool(on_disk) or (self.out / "snippets.csv").is_file() or (self.out / M.RUN_MANIFEST).is_file()
+        if holds_run and not resume:
             raise ConfigError(f"{self.out} already holds a run: add --resume to finish it, or choose another --out")
-        if resume and cfg_path.is_file() and cfg_path.read_text() != config_text:
+        if resume:
+            self._check_same_run(config_text, on_disk)
+        self.parts.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.out / "config.yaml", config_text)
+        atomic_write_text(self.out / "inputs.json", json.dumps(inputs, indent=1, sort_keys=True) + "\n")
+        atomic_write_text(self.out / "versions.json", json.dumps(versions, indent=2) + "\n")
+        self.done_keys: set[str] = set()
+        planned = set(self.keys)
+        for key in on_disk:
+            check = M.check_part(self.out, key)
+            if check.ok and key in planned:
+                self.done_keys.add(key)
+            elif key in planned:
+                if check.problem:
+                    self.echo(f"{check.problem}: computing unit {key} again")
+                M.remove_part(self.out, key)
+        self.write_manifest("running")
+
+    def _check_same_run(self, config_text: str, on_disk: list[str]) -> None:
+        """ConfigError when the folder's run was made with another configuration or from other inputs."""
+        cfg_path = self.out / "config.yaml"
+        if cfg_path.is_file() and cfg_path.read_text() != config_text:
             raise ConfigError(f"{cfg_path}: the run was made with another configuration or other options than now "
                               "(compare the file): resume it with the same command, or choose another --out")
-        self.parts.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(cfg_path, config_text)
-        atomic_write_text(self.out / "versions.json", json.dumps(versions, indent=2) + "\n")
+        recorded = []
+        doc, _ = M.read_run_manifest(self.out)
+        if doc is not None:
+            recorded.append((self.out / M.RUN_MANIFEST, doc))
+        for key in on_disk:
+            part, _ = M.read_json(M.part_manifest_path(self.parts, key))
+            if part is not None:
+                recorded.append((M.part_manifest_path(self.parts, key), part))
+        for path, d in recorded:
+            if d.get("config_sha256") not in (None, self.config_sha256):
+                raise ConfigError(f"{path}: made with another configuration or other options than now (its "
+                                  "checksum differs): resume with the command that started the run, or choose "
+                                  "another --out")
+        old_inputs, _ = M.read_json(self.out / "inputs.json")
+        if old_inputs is not None and fingerprint_sha256(old_inputs) != self.inputs_sha256:
+            changes = describe_changes(old_inputs, self.inputs)
+            raise ConfigError(f"{self.out / 'inputs.json'}: the inputs changed since the run started ("
+                              f"{'; '.join(changes) or 'fingerprint differs'}): its results would mix two data sets; "
+                              "choose another --out, or delete the folder to start over")
+        for path, d in recorded:
+            if d.get("inputs_sha256") not in (None, self.inputs_sha256):
+                raise ConfigError(f"{path}: computed from other inputs than now (their fingerprint differs): "
+                                  "choose another --out, or delete the folder to start over")
 
     def done(self, unit: Unit) -> bool:
-        return (self.parts / f"{unit.key}.csv").is_file()
+        return unit.key in self.done_keys
 
     def save(self, result) -> None:
-        """Trajectories, then segmentation counts, then the rows (the marker that the unit is done)."""
+        """Trajectories, then segmentation counts, then the rows, then the manifest (the marker that it is done)."""
         u = result.unit
         who = u.method if not u.setting else f"{u.method}-{u.setting}"
         base = self.out / "trajectories" / u.protocol / _safe(u.dataset) / _safe(u.sequence)
+        files: dict[str, int | None] = {}
         for start, (ts, est, gt) in result.trajectories.items():
-            _write_tum(base / who / f"{start:06d}.txt", ts, est)
-            if gt is not None:
-                _write_tum(base / "gt" / f"{start:06d}.txt", ts, gt)
+            for folder, poses in ((who, est), ("gt", gt)):
+                if poses is None:
+                    continue
+                path = base / folder / f"{start:06d}.txt"
+                _write_tum(path, ts, poses)
+                files[str(path.relative_to(self.out))] = None
         if result.figure is not None:
             fig = self.out / "figures" / "outlier_mask.npz"
             fig.parent.mkdir(parents=True, exist_ok=True)
@@ -71,22 +140,43 @@ class RunStore:
         if result.seg_rows:
             atomic_write_text(self.parts / f"{u.key}.seg.csv",
                               frame_csv(pd.DataFrame(result.seg_rows, columns=list(SEG_COLUMNS))))
+            files[f"parts/{u.key}.seg.csv"] = len(result.seg_rows)
         atomic_write_text(self.parts / f"{u.key}.csv", frame_csv(pd.DataFrame(result.rows, columns=list(COLUMNS))))
+        files[f"parts/{u.key}.csv"] = len(result.rows)
+        M.write_part_manifest(self.out, u.key, files, self.config_sha256, self.inputs_sha256)
+        self.done_keys.add(u.key)
 
-    def merge(self) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """All finished parts -> (snippets, segmentation), sorted, written to snippets.csv / segmentation.csv."""
-        snip, seg = read_parts(self.parts)
-        atomic_write_text(self.out / "snippets.csv", frame_csv(snip))
-        atomic_write_text(self.out / "segmentation.csv", frame_csv(seg[[c for c in SEG_COLUMNS if c in seg]]))
-        try:
-            import pyarrow  # noqa: F401
-        except ImportError:
-            pass
-        else:
-            tmp = self.out / "snippets.parquet.tmp"
-            snip.to_parquet(tmp, index=False)
-            os.replace(tmp, self.out / "snippets.parquet")
+    def write_manifest(self, status: str, error: str | None = None, files: dict[str, int] | None = None) -> None:
+        """RUN/manifest.json with this run's status."""
+        M.write_run_manifest(self.out, status=status, units=self.keys, done=len(self.done_keys),
+                             config_sha256=self.config_sha256, inputs_sha256=self.inputs_sha256,
+                             resume_command=self.resume_command, error=error, files=files)
+
+    def merge(self, status: str = "complete", error: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """The verified parts -> (snippets, segmentation), sorted, written to snippets.csv / segmentation.csv, and
+        the run manifest with ``status`` (``complete`` only when every planned unit is done) and their checksums."""
+        if status == "complete" and len(self.done_keys) < len(self.keys):
+            status = "partial"
+        snip, seg = read_parts(self.parts, [k for k in self.keys if k in self.done_keys])
+        files = write_merged(self.out, snip, seg)
+        self.write_manifest(status, error, files)
         return snip, seg
+
+
+def write_merged(run: Path, snip: pd.DataFrame, seg: pd.DataFrame) -> dict[str, int]:
+    """snippets.csv, segmentation.csv (and snippets.parquet with pyarrow): -> {file name: rows} for the manifest."""
+    run = Path(run)
+    atomic_write_text(run / "snippets.csv", frame_csv(snip))
+    atomic_write_text(run / "segmentation.csv", frame_csv(seg[[c for c in SEG_COLUMNS if c in seg]]))
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        tmp = run / "snippets.parquet.tmp"
+        snip.to_parquet(tmp, index=False)
+        os.replace(tmp, run / "snippets.parquet")
+    return {"snippets.csv": len(snip), "segmentation.csv": len(seg)}
 
 
 def _write_tum(path: Path, ts: np.ndarray, poses: np.ndarray) -> None:
@@ -98,24 +188,97 @@ def _write_tum(path: Path, ts: np.ndarray, poses: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-def read_parts(parts: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The rows of every finished part (a .csv whose unit is done), in a fixed order."""
-    snip = [read_snippets(p) for p in sorted(parts.glob("*.csv")) if not p.name.endswith(".seg.csv")]
-    seg = [read_segmentation(p) for p in sorted(parts.glob("*.seg.csv"))]
-    snip_df = (pd.concat(snip, ignore_index=True) if snip else pd.DataFrame(columns=list(COLUMNS)))
+def read_parts(parts: Path, keys: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The rows of the given units' parts (default: every rows file there), in a fixed order."""
+    parts = Path(parts)
+    if keys is None:
+        keys = [p.name[:-4] for p in sorted(parts.glob("*.csv")) if not p.name.endswith(".seg.csv")]
+    snip = [read_snippets(parts / f"{k}.csv") for k in keys]
+    seg = [read_segmentation(parts / f"{k}.seg.csv") for k in keys if (parts / f"{k}.seg.csv").is_file()]
+    snip_df = pd.concat(snip, ignore_index=True) if snip else pd.DataFrame(columns=list(COLUMNS))
     snip_df = snip_df.sort_values(SORT, kind="mergesort").reset_index(drop=True)
     seg_df = pd.concat(seg, ignore_index=True) if seg else pd.DataFrame(columns=list(SEG_COLUMNS))
-    seg_df = seg_df.sort_values(["protocol", "sequence", "method", "setting", "start", "labels", "cls"],
-                                kind="mergesort").reset_index(drop=True)
+    seg_df = seg_df.sort_values(SEG_SORT, kind="mergesort").reset_index(drop=True)
     return snip_df, seg_df
 
 
-def read_run(run: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(snippets, segmentation) of a RUN folder, from its snippets.csv (DataError-like ConfigError if missing)."""
-    run = Path(run)
-    p = run / "snippets.csv"
-    if not p.is_file():
-        raise ConfigError(f"{p}: not found (is {run} a folder written by frontend-eval run?)")
-    seg_p = run / "segmentation.csv"
+def _read_merged(run: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    p, seg_p = run / "snippets.csv", run / "segmentation.csv"
     has_seg = seg_p.is_file() and seg_p.stat().st_size > 0
-    return read_snippets(p), read_segmentation(seg_p) if has_seg else pd.DataFrame(columns=list(SEG_COLUMNS))
+    try:
+        return (read_snippets(p),
+                read_segmentation(seg_p) if has_seg else pd.DataFrame(columns=list(SEG_COLUMNS)))
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise DataError(p, f"cannot read as a run's table ({exc.__class__.__name__})") from None
+
+
+def load_run(run: str | Path, echo=None, write: bool = False) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    """(snippets, segmentation, status note) of a RUN folder, verified against its manifests.
+
+    With parts (a run folder as ``run`` leaves it): every part is checked (DataError naming those that fail, and
+    the command that recomputes them), and where snippets.csv / segmentation.csv do not match the manifest they
+    are rebuilt from the parts (saying so; written back with ``write``). Without parts (a copied results folder):
+    snippets.csv and segmentation.csv must match the manifest (DataError naming the file otherwise). The note is
+    '' for a complete run, else 'partial: N of M units ...' or 'failed: ...'. A folder without manifest.json
+    (written by an older frontend-eval) is read as it is, with a warning that it cannot be verified.
+    """
+    run = Path(run)
+    echo = echo or (lambda m: None)
+    doc, err = M.read_run_manifest(run)
+    if doc is None:
+        p = run / "snippets.csv"
+        if not p.is_file():
+            raise ConfigError(f"{p}: not found (is {run} a folder written by frontend-eval run?)")
+        if err != "missing":
+            raise DataError(run / M.RUN_MANIFEST, err)
+        warnings.warn(f"{run / M.RUN_MANIFEST} not found (an older frontend-eval wrote this run?): its files "
+                      "cannot be verified", UserWarning, stacklevel=2)
+        return (*_read_merged(run), "")
+    keys = list(doc.get("units", []))
+    on_disk = set(M.part_keys_on_disk(run / "parts"))
+    if on_disk:
+        checks = [M.check_part(run, k) for k in keys if k in on_disk]
+        bad = [c for c in checks if c.state == "bad"]
+        if bad:
+            names = "; ".join(c.problem for c in bad[:3]) + (f"; and {len(bad) - 3} more" if len(bad) > 3 else "")
+            fix = doc.get("resume_command") or "the run's command with --resume"
+            raise DataError(run / "parts", f"{len(bad)} of {len(checks)} finished units fail their check ({names}): "
+                                           f"`{fix}` computes them again")
+        done = [c.key for c in checks if c.ok]
+        files = doc.get("files", {})
+        stale = [name for name in ("snippets.csv", "segmentation.csv")
+                 if name not in files or M.check_entry(run / name, files[name])]
+        if stale or doc.get("units_done") != len(done):
+            snip, seg = read_parts(run / "parts", done)
+            echo(f"{run}: {', '.join(stale) or 'the merged tables'} did not match the verified parts: rebuilt "
+                 f"from {len(done)} parts")
+            if write:
+                status = "partial" if doc.get("status") in ("running", "complete") else doc["status"]
+                status = "complete" if len(done) == len(keys) else status
+                merged = write_merged(run, snip, seg)
+                M.write_run_manifest(run, status=status, units=keys, done=len(done),
+                                     config_sha256=doc.get("config_sha256", ""),
+                                     inputs_sha256=doc.get("inputs_sha256", ""),
+                                     resume_command=doc.get("resume_command", ""), error=doc.get("error"),
+                                     files=merged)
+                doc = M.read_run_manifest(run)[0]
+            else:
+                doc = {**doc, "units_done": len(done),
+                       "status": "complete" if len(done) == len(keys) else
+                       ("partial" if doc.get("status") == "complete" else doc.get("status"))}
+            return snip, seg, M.status_line(doc)
+    else:
+        for name, entry in doc.get("files", {}).items():
+            problem = M.check_entry(run / name, entry)
+            if problem:
+                raise DataError(run / name, f"{problem}; no parts/ here to rebuild it from")
+        if "snippets.csv" not in doc.get("files", {}):
+            raise DataError(run / "snippets.csv", f"the run has no merged rows yet ({M.status_line(doc)})")
+    snip, seg = _read_merged(run)
+    return snip, seg, M.status_line(doc)
+
+
+def read_run(run: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(snippets, segmentation) of a RUN folder, verified (``load_run`` without writing)."""
+    snip, seg, _ = load_run(run)
+    return snip, seg

@@ -1,8 +1,15 @@
-"""``frontend-eval run`` as a library call: plan, run (resuming), merge, and write the tables and plots."""
+"""``frontend-eval run`` as a library call: plan, run (resuming), merge, and write the tables and plots.
+
+The RUN folder is locked for the whole sweep (``lock``). A sweep stopped by SIGINT / SIGTERM merges what finished,
+marks the run and its tables ``partial: N of M units`` and raises ``RunInterrupted`` (the CLI exits 130 / 143 with
+the command that resumes it); one stopped by an error (bad input found mid-run) marks them ``failed`` with the
+error, then re-raises it. Only a run whose every unit finished is ``complete``.
+"""
 
 from __future__ import annotations
 
 import platform
+import signal
 import subprocess
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -13,7 +20,11 @@ import numpy as np
 import yaml
 
 from ..configio import to_dict
+from ..errors import Interrupted, RunInterrupted, describe
+from . import manifest as M
 from .execute import Context, run_unit
+from .fingerprint import sweep_fingerprint
+from .lock import RunLock
 from .plan import Source, Unit, _safe, plan_units
 from .store import RunStore
 
@@ -71,12 +82,14 @@ _CTX: Context | None = None
 
 
 def _init_worker(sources, device, run_dir, threads):
-    """A worker process: its own torch thread share and its own opened datasets."""
+    """A worker process: its own torch thread share and its own opened datasets; SIGINT is the driver's to handle
+    (a Ctrl-C reaches the whole process group)."""
     import torch
 
     from ..runtime import keep_freed_memory_for_reuse
 
     global _CTX
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(max(1, threads))
     keep_freed_memory_for_reuse()
     _CTX = Context(sources, device, run_dir)
@@ -86,53 +99,116 @@ def _work(unit: Unit, want_figure: bool):
     return run_unit(_CTX, unit, want_figure)
 
 
-def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume: bool = False, echo=None):
-    """Run every unit not done yet in ``out``, saving each as it finishes; merge; write tables and plots.
-    -> (snippets DataFrame, segmentation DataFrame, units run now)."""
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
+
+
+class _Signals:
+    """While inside: SIGTERM raises ``Interrupted`` like SIGINT does (main thread only; else nothing changes)."""
+
+    def __enter__(self):
+        self.old = None
+        try:
+            self.old = signal.signal(signal.SIGTERM, _raise_interrupted)
+        except ValueError:  # not the main thread
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+
+
+def _run_todo(store: RunStore, todo: list[Unit], sources, opts: SweepOptions, figure_unit, bar) -> None:
+    """Run the units not done yet, saving each as it finishes (in this process or in ``opts.workers`` workers)."""
     import torch
+
+    if opts.workers <= 1 or len(todo) <= 1:
+        ctx = Context(sources, opts.device, store.out)
+        for u in todo:
+            store.save(run_unit(ctx, u, want_figure=u is figure_unit))
+            bar.update(len(u.starts))
+        return
+    import multiprocessing
+
+    threads = max(1, torch.get_num_threads() // opts.workers)
+    pool = ProcessPoolExecutor(opts.workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_worker, initargs=(sources, opts.device, store.out, threads))
+    try:
+        futures = {pool.submit(_work, u, u is figure_unit): u for u in todo}
+        for f in as_completed(futures):
+            store.save(f.result())
+            bar.update(len(futures[f].starts))
+    except BaseException:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # stop the units in flight now
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume: bool = False, echo=None,
+              resume_command: str | None = None):
+    """Run every unit not done yet in ``out``, saving each as it finishes; merge; write tables and plots (see the
+    module docstring for interruptions and errors). -> (snippets DataFrame, segmentation DataFrame, units run now)."""
     from tqdm import tqdm
 
     units = plan_units(sources, list(opts.settings), list(opts.methods), opts.protocol, opts.snippet_length)
-    store = RunStore(out, resolved_config(sources, opts), versions(opts.device), resume)
-    todo = [u for u in units if not store.done(u)]
-    fig_file = store.out / "figures" / "outlier_mask.npz"
-    figure_unit = None if fig_file.is_file() else next(
-        (u for u in todo if u.method == "frontend" and u.setting == "full" and u.protocol != "sequence"), None)
-    n_snippets = sum(len(u.starts) for u in todo)
-    if echo and len(todo) < len(units):
-        echo(f"resuming: {len(units) - len(todo)} of {len(units)} batches already done")
-    bar = tqdm(total=n_snippets, unit="snippet", disable=opts.quiet, desc="sweep", dynamic_ncols=True,
-               file=sys.stderr)
-    try:
-        if opts.workers <= 1 or len(todo) <= 1:
-            ctx = Context(sources, opts.device, store.out)
-            for u in todo:
-                store.save(run_unit(ctx, u, want_figure=u is figure_unit))
-                bar.update(len(u.starts))
-        else:
-            import multiprocessing
-
-            threads = max(1, torch.get_num_threads() // opts.workers)
-            with ProcessPoolExecutor(opts.workers, mp_context=multiprocessing.get_context("spawn"),
-                                     initializer=_init_worker,
-                                     initargs=(sources, opts.device, store.out, threads)) as pool:
-                futures = {pool.submit(_work, u, u is figure_unit): u for u in todo}
-                for f in as_completed(futures):
-                    store.save(f.result())
-                    bar.update(len(futures[f].starts))
-    finally:
+    inputs = sweep_fingerprint(sources, units)
+    resume_command = resume_command or f"frontend-eval run ... --resume --out {out}"
+    with RunLock(out, echo=echo), _Signals():
+        store = RunStore(out, resolved_config(sources, opts), versions(opts.device), resume, units, inputs,
+                         resume_command=resume_command, echo=echo)
+        todo = [u for u in units if not store.done(u)]
+        fig_file = store.out / "figures" / "outlier_mask.npz"
+        figure_unit = None if fig_file.is_file() else next(
+            (u for u in todo if u.method == "frontend" and u.setting == "full" and u.protocol != "sequence"), None)
+        if echo and len(todo) < len(units):
+            echo(f"resuming: {len(units) - len(todo)} of {len(units)} batches already done")
+        bar = tqdm(total=sum(len(u.starts) for u in todo), unit="snippet", disable=opts.quiet, desc="sweep",
+                   dynamic_ncols=True, file=sys.stderr)
+        try:
+            _run_todo(store, todo, sources, opts, figure_unit, bar)
+        except KeyboardInterrupt as exc:
+            bar.close()
+            _close_incomplete(store, "partial", None)
+            raise RunInterrupted(store.out, len(store.done_keys), len(units), resume_command,
+                                 getattr(exc, "signum", signal.SIGINT)) from None
+        except BaseException as exc:
+            bar.close()
+            _close_incomplete(store, "failed", str(exc) or describe(exc))
+            if echo:
+                echo(f"{store.out}: stopped after {len(store.done_keys)} of {len(units)} units, which are kept; the "
+                     f"run and its tables are marked failed (fix what the next line names, then: {resume_command})")
+            raise
         bar.close()
-        snip, seg = store.merge()  # whatever finished, also when interrupted
-    write_reports(store.out, snip, seg)
+        snip, seg = store.merge("complete")
+        write_reports(store.out, snip, seg, _note(store.out))
     return snip, seg, len(todo)
 
 
-def write_reports(run: Path, snip, seg) -> dict:
-    """Tables (Markdown, LaTeX, CSV) and plots of a run, from its rows: -> the tables' paths."""
+def _note(run: Path) -> str:
+    """The run manifest's status line ('' when complete)."""
+    doc, _ = M.read_run_manifest(run)
+    return M.status_line(doc) if doc else ""
+
+
+def _close_incomplete(store: RunStore, status: str, error: str | None) -> None:
+    """Merge what finished and write the tables marked ``status``; a second failure here never hides the first."""
+    try:
+        snip, seg = store.merge(status, error)
+        write_reports(store.out, snip, seg, _note(store.out))
+    except Exception as exc:  # noqa: BLE001 - reported, the original error goes on
+        print(f"warning: {store.out}: could not write the partial tables ({describe(exc)})", file=sys.stderr)
+
+
+def write_reports(run: Path, snip, seg, note: str = "") -> dict:
+    """Tables (Markdown, LaTeX, CSV) and plots of a run, from its rows (each table headed by ``note``, e.g.
+    'partial: 3 of 10 units', where the run is not complete): -> the tables' paths."""
     from ..reporting import plots, tables
 
     run = Path(run)
-    paths = tables.write_tables(snip, seg, run / "tables")
+    paths = tables.write_tables(snip, seg, run / "tables", note=note)
     fig = run / "figures"
     fig.mkdir(parents=True, exist_ok=True)
     for proto, metric in (("kitti_snippets", "zhou_ate"), ("scannet_snippets", "sim3_ate")):

@@ -113,10 +113,31 @@ sources:
         discontinuity_ratio: 1.15
         discontinuity_min_jump: 0.02
         empty_depth_m: 10.0
+      network:
+        semantic: null
+        batch_size: 8
+        device: null
     evaluation:
       snippet_length: 5
       snippet_stride: null
       batch_size: 16
+    training:
+      width: 1.0
+      window: 3
+      window_stride: 1
+      batch_size: 4
+      learning_rate: 0.0002
+      adam_beta1: 0.9
+      epochs: 10
+      steps_per_epoch: 0
+      mask_weight: 0.2
+      smooth_weight: 0.001
+      ssim_weight: 0.0
+      translation_scale: 1.0
+      rotation_scale: 0.01
+      flip: true
+      seed: 0
+      sample_frame: -1
 - root: /root/.cache/frontend-eval/embedded/v2/room
   kind: scannet
   label: room
@@ -218,7 +239,28 @@ sources:
         discontinuity_ratio: 1.15
         discontinuity_min_jump: 0.02
         empty_depth_m: 10.0
+      network:
+        semantic: null
+        batch_size: 8
+        device: null
     evaluation:
       snippet_length: 30
       snippet_stride: null
       batch_size: 8
+    training:
+      width: 1.0
+      window: 3
+      window_stride: 1
+      batch_size: 4
+      learning_rate: 0.0002
+      adam_beta1: 0.9
+      epochs: 10
+      steps_per_epoch: 0
+      mask_weight: 0.2
+      smooth_weight: 0.001
+      ssim_weight: 0.0
+      translation_scale: 1.0
+      rotation_scale: 0.01
+      flip: true
+      seed: 0
+      sample_frame: -1

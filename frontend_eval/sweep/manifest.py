@@ -1,0 +1,207 @@
+"""Checksums of what a RUN folder holds, so that a truncated, emptied or edited file is never read as data.
+
+- ``parts/<unit>.manifest.json``: written last (atomically) for each finished unit: the SHA-256, size and row count
+  of the unit's rows, segmentation counts and trajectory files, and the checksums of the configuration and inputs
+  the unit was computed from. A unit is done when its manifest exists and every file it lists verifies.
+- ``manifest.json``: the run as a whole: its status (``running``, ``complete``, ``partial``: interrupted,
+  ``failed``: stopped by an error), the units planned and done, the error, the command that resumes it, and the
+  checksums of ``snippets.csv`` and ``segmentation.csv``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from ..atomic import atomic_write_text
+
+RUN_MANIFEST = "manifest.json"
+RUN_FORMAT = "frontend-eval/run"
+PART_FORMAT = "frontend-eval/part"
+VERSION = 1
+STATUSES = ("running", "complete", "partial", "failed")
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex SHA-256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_text(text: str) -> str:
+    """Hex SHA-256 of ``text`` as UTF-8."""
+    return sha256_bytes(text.encode("utf-8"))
+
+
+def csv_rows(data: bytes) -> int:
+    """Data rows of a CSV text (its header excluded; quoted newlines counted once), -1 when it does not parse."""
+    if not data.strip():
+        return -1
+    try:
+        return len(pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False))
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError):
+        return -1
+
+
+def file_entry(path: Path, rows: int | None = None) -> dict:
+    """{sha256, bytes[, rows]} of a file as it is on disk now."""
+    data = Path(path).read_bytes()
+    out = {"sha256": sha256_bytes(data), "bytes": len(data)}
+    if rows is not None:
+        out["rows"] = int(rows)
+    return out
+
+
+def check_entry(path: Path, entry: dict) -> str:
+    """'' when ``path`` matches its manifest entry, else what is wrong with it (missing, truncated, changed)."""
+    path = Path(path)
+    if not path.is_file():
+        return "missing"
+    data = path.read_bytes()
+    if sha256_bytes(data) == entry.get("sha256") and len(data) == entry.get("bytes"):
+        return ""
+    if "rows" in entry:
+        n = csv_rows(data)
+        found = "unreadable" if n < 0 else f"{n} rows"
+        return f"checksum differs from its manifest ({found}, {entry['rows']} recorded: truncated or edited)"
+    return f"checksum differs from its manifest ({len(data)} bytes, {entry.get('bytes')} recorded)"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Parts
+
+
+def part_manifest_path(parts: Path, key: str) -> Path:
+    return Path(parts) / f"{key}.manifest.json"
+
+
+def write_part_manifest(run: Path, key: str, files: dict[str, int | None], config_sha256: str,
+                        inputs_sha256: str) -> Path:
+    """The manifest of one finished unit: ``files`` maps paths relative to ``run`` to their row counts (None for
+    files that are not tables)."""
+    run = Path(run)
+    doc = {"format": PART_FORMAT, "version": VERSION, "unit": key, "config_sha256": config_sha256,
+           "inputs_sha256": inputs_sha256,
+           "files": {rel: file_entry(run / rel, rows) for rel, rows in files.items()}}
+    return atomic_write_text(part_manifest_path(run / "parts", key), json.dumps(doc, indent=1) + "\n")
+
+
+def read_json(path: Path) -> tuple[dict | None, str]:
+    """(document, '') of a JSON file, or (None, what is wrong)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        return None, "missing"
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        return None, f"unreadable ({exc.__class__.__name__})"
+    if not isinstance(doc, dict):
+        return None, "not a JSON object"
+    return doc, ""
+
+
+@dataclass(frozen=True)
+class PartCheck:
+    """One unit's state on disk: ``done`` (its manifest and every file it lists verify), ``unfinished`` (no
+    manifest: it never finished) or ``bad`` (a manifest that does not verify); ``problem`` says what is wrong."""
+
+    key: str
+    state: str
+    problem: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.state == "done"
+
+
+def check_part(run: Path, key: str) -> PartCheck:
+    """Verify the unit ``key`` of the RUN folder ``run`` against its manifest."""
+    run = Path(run)
+    mpath = part_manifest_path(run / "parts", key)
+    doc, err = read_json(mpath)
+    if doc is None and err == "missing":
+        if (run / "parts" / f"{key}.csv").is_file():
+            return PartCheck(key, "unfinished", f"parts/{key}.csv has no manifest (the unit did not finish, or an "
+                                                "older frontend-eval wrote it)")
+        return PartCheck(key, "unfinished")
+    if doc is None:
+        return PartCheck(key, "bad", f"parts/{mpath.name}: {err}")
+    if doc.get("format") != PART_FORMAT or doc.get("unit") != key or not isinstance(doc.get("files"), dict):
+        return PartCheck(key, "bad", f"parts/{mpath.name}: not a manifest of this unit")
+    if f"parts/{key}.csv" not in doc["files"]:
+        return PartCheck(key, "bad", f"parts/{mpath.name}: lists no rows file")
+    for rel, entry in doc["files"].items():
+        problem = check_entry(run / rel, entry)
+        if problem:
+            return PartCheck(key, "bad", f"{rel}: {problem}")
+    return PartCheck(key, "done")
+
+
+def part_keys_on_disk(parts: Path) -> list[str]:
+    """Unit keys that have a rows file or a manifest under ``parts``."""
+    parts = Path(parts)
+    if not parts.is_dir():
+        return []
+    keys = set()
+    for p in parts.iterdir():
+        name = p.name
+        if name.endswith(".manifest.json"):
+            keys.add(name[: -len(".manifest.json")])
+        elif name.endswith(".csv") and not name.endswith(".seg.csv"):
+            keys.add(name[:-4])
+    return sorted(keys)
+
+
+def remove_part(run: Path, key: str) -> None:
+    """Delete a unit's rows, segmentation counts and manifest (before it is computed again)."""
+    parts = Path(run) / "parts"
+    for p in (part_manifest_path(parts, key), parts / f"{key}.csv", parts / f"{key}.seg.csv"):
+        p.unlink(missing_ok=True)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The run
+
+
+def now() -> str:
+    return _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+def write_run_manifest(run: Path, *, status: str, units: list[str], done: int, config_sha256: str,
+                       inputs_sha256: str, resume_command: str, error: str | None = None,
+                       files: dict[str, int] | None = None) -> Path:
+    """RUN/manifest.json (see the module docstring); ``files`` maps file names in RUN to their row counts."""
+    if status not in STATUSES:
+        raise ValueError(f"unknown run status {status!r}")
+    run = Path(run)
+    doc = {"format": RUN_FORMAT, "version": VERSION, "status": status, "units_total": len(units),
+           "units_done": int(done), "error": error, "resume_command": resume_command,
+           "config_sha256": config_sha256, "inputs_sha256": inputs_sha256, "updated": now(),
+           "files": {name: file_entry(run / name, rows) for name, rows in (files or {}).items()},
+           "units": list(units)}
+    return atomic_write_text(run / RUN_MANIFEST, json.dumps(doc, indent=1) + "\n")
+
+
+def read_run_manifest(run: Path) -> tuple[dict | None, str]:
+    """(RUN/manifest.json, '') or (None, what is wrong: 'missing', unreadable, not a run manifest)."""
+    doc, err = read_json(Path(run) / RUN_MANIFEST)
+    if doc is not None and doc.get("format") != RUN_FORMAT:
+        return None, "not a frontend-eval run manifest"
+    return doc, err
+
+
+def status_line(doc: dict) -> str:
+    """'partial: N of M units ...' / 'failed: ...' for a run that is not complete; '' for a complete one."""
+    status = doc.get("status")
+    done, total = doc.get("units_done", "?"), doc.get("units_total", "?")
+    if status == "complete":
+        return ""
+    if status == "failed":
+        return f"failed: {done} of {total} units, stopped by: {doc.get('error') or 'an error'}"
+    if status == "running":
+        return f"partial: {done} of {total} units (the run did not finish: killed, or still running)"
+    return f"partial: {done} of {total} units (interrupted)"
