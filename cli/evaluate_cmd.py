@@ -10,6 +10,24 @@ import click
 from .common import handle_errors
 
 
+def zhou_status(statuses) -> str:
+    """'ok' when every window is defined, 'degenerate' when none is (or there are none), else 'partial'."""
+    n_bad = sum(1 for st in statuses if st != "ok")
+    if n_bad == 0 and len(statuses):
+        return "ok"
+    return "degenerate" if n_bad == len(statuses) else "partial"
+
+
+def zhou_reason(per_snippet) -> str:
+    """One line naming how many windows are degenerate and why ('' when none is)."""
+    bad = per_snippet[per_snippet["status"] != "ok"]
+    if bad.empty:
+        return ""
+    why = "; ".join(dict.fromkeys(bad["reason"]))
+    return (f"{len(bad)} of {len(per_snippet)} windows degenerate, the first at frame {int(bad['start'].iloc[0])} "
+            f"({why}); not averaged in")
+
+
 def _num(x: float | None) -> float | None:
     """JSON-safe number: NaN/inf become null."""
     if x is None:
@@ -73,9 +91,13 @@ def evaluate(gt_path: str, est_path: str, fmt: str, snippet_length: int, max_dif
     stats_rmse = summarise(per_snippet["zhou_ate_rmse"].to_numpy())
     sim3 = sim3_ate(gt, est)
     se3 = se3_ate(gt, est)
+    statuses = per_snippet["status"].tolist()
     result = {
         "n_snippets": len(per_snippet),
         "n_failed_snippets": int(stats.n_failed),
+        "n_degenerate_snippets": sum(1 for st in statuses if st != "ok"),
+        "zhou_status": zhou_status(statuses),
+        "zhou_reason": zhou_reason(per_snippet),
         "zhou_ate_mean": _num(stats.mean),
         "zhou_ate_std": _num(stats.std),
         "zhou_ate_rmse_mean": _num(stats_rmse.mean),
@@ -97,6 +119,8 @@ def evaluate(gt_path: str, est_path: str, fmt: str, snippet_length: int, max_dif
     click.echo(f"poses matched: {len(gt)} ({fmt})")
     click.echo(f"snippets of {snippet_length} frames: {result['n_snippets']}"
                + (f" ({result['n_failed_snippets']} undefined, not averaged in)" if result["n_failed_snippets"] else ""))
+    if result["zhou_status"] != "ok":
+        click.echo(f"Zhou ATE {result['zhou_status']}: {result['zhou_reason']}")
     click.echo(f"Zhou ATE (SfMLearner)   mean {fmt_num(result['zhou_ate_mean'])}  std {fmt_num(result['zhou_ate_std'])}")
     click.echo(f"Zhou ATE, true RMSE     mean {fmt_num(result['zhou_ate_rmse_mean'])}  std {fmt_num(result['zhou_ate_rmse_std'])}")
     for label, r in (("sim(3)", sim3), ("SE(3) ", se3)):

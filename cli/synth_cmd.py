@@ -12,7 +12,9 @@ from .common import handle_errors
 @click.command()
 @click.option("--scene", type=click.Choice(["street", "room"]), required=True,
               help="street: KITTI odometry layout with moving cars; room: ScanNet export layout, hand-held motion.")
-@click.option("--frames", type=click.IntRange(min=2), default=60, show_default=True, help="Number of frames.")
+@click.option("--frames", type=click.IntRange(min=2), default=60, show_default=True,
+              help="Number of frames (at most 100000, where memory becomes the limit; refused up front, too, when "
+                   "OUT's disk has less free space than the render would write).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (same seed, same bytes).")
 @click.option("--height", type=click.IntRange(min=16), default=None, help="Image height (default 128 street, 240 room).")
 @click.option("--width", type=click.IntRange(min=16), default=None, help="Image width (default 416 street, 320 room).")

@@ -3,11 +3,12 @@ TUM's timestamp association (associate.py)."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .datasets.base import data_lines, parse_float_row, pose_from_3x4_row
+from .datasets.base import check_rotations, data_lines, parse_float_row, pose_from_3x4_row
 from .errors import DataError
 
 TRAJECTORY_FORMATS = ("kitti", "tum")
@@ -22,19 +23,23 @@ def _format_hint(n: int) -> str:
 
 
 def read_kitti_poses(path: str | Path) -> np.ndarray:
-    """Read a KITTI pose file: one row-major 3x4 camera-to-world matrix (12 numbers) a line -> (N, 4, 4)."""
+    """Read a KITTI pose file: one row-major 3x4 camera-to-world matrix (12 numbers) a line -> (N, 4, 4); DataError
+    naming file and line for a row that does not parse or whose rotation is not orthonormal with det > 0."""
     path = Path(path)
-    rows = []
+    rows, lines = [], []
     for k, s in data_lines(path, "trajectory file"):
-        vals = parse_float_row(s, path, k)
+        vals = parse_float_row(s, path, k, finite=False)
         if vals.size != 12:
             raise DataError(path, f"expected 12 numbers (KITTI pose row), found {vals.size}{_format_hint(vals.size)}", k)
         if not np.all(np.isfinite(vals)):
             raise DataError(path, "pose row has non-finite values", k)
         rows.append(pose_from_3x4_row(vals))
+        lines.append(k)
     if not rows:
         raise DataError(path, "no poses in file")
-    return np.stack(rows)
+    poses = np.stack(rows)
+    check_rotations(poses[:, :3, :3], path, lines)
+    return poses
 
 
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -77,11 +82,13 @@ def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a TUM trajectory (timestamp tx ty tz qx qy qz qw a line) -> timestamps (N,), poses (N, 4, 4)."""
+    """Read a TUM trajectory (timestamp tx ty tz qx qy qz qw a line) -> timestamps (N,), poses (N, 4, 4), sorted by
+    timestamp (a UserWarning names the first line out of order); DataError naming the line of a repeated timestamp."""
     path = Path(path)
-    ts, poses = [], []
+    ts, poses, lines, texts = [], [], [], []
+    seen: dict[float, int] = {}
     for k, s in data_lines(path, "trajectory file"):
-        vals = parse_float_row(s.replace(",", " "), path, k)
+        vals = parse_float_row(s.replace(",", " "), path, k, finite=False)
         if vals.size != 8:
             raise DataError(path, f"expected 8 numbers (TUM: t tx ty tz qx qy qz qw), found {vals.size}{_format_hint(vals.size)}", k)
         if not np.all(np.isfinite(vals)):
@@ -89,14 +96,28 @@ def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         q = vals[[7, 4, 5, 6]]
         if np.linalg.norm(q) < 1e-9:
             raise DataError(path, "quaternion has zero norm", k)
+        t, text = float(vals[0]), s.replace(",", " ").split()[0]
+        if t in seen:
+            raise DataError(path, f"timestamp {text} repeats the one on line {seen[t]}", k)
+        seen[t] = k
         T = np.eye(4)
         T[:3, :3] = quat_wxyz_to_matrix(q)
         T[:3, 3] = vals[1:4]
-        ts.append(vals[0])
+        ts.append(t)
         poses.append(T)
+        lines.append(k)
+        texts.append(text)
     if not poses:
         raise DataError(path, "no poses in file")
-    return np.asarray(ts), np.stack(poses)
+    ts, poses = np.asarray(ts), np.stack(poses)
+    later = np.flatnonzero(np.diff(ts) < 0)
+    if later.size:
+        i = int(later[0]) + 1
+        warnings.warn(f"{path}:{lines[i]}: timestamp {texts[i]} is earlier than line {lines[i - 1]}'s {texts[i - 1]}: "
+                      "rows are not in time order; sorted by timestamp", UserWarning, stacklevel=2)
+        order = np.argsort(ts, kind="stable")
+        ts, poses = ts[order], poses[order]
+    return ts, poses
 
 
 def read_trajectory(path: str | Path, fmt: str) -> tuple[np.ndarray | None, np.ndarray]:

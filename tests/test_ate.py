@@ -205,7 +205,8 @@ def test_zhou_ate_snippets_counts_and_values():
     est[:, :3, 3] = est[:, :3, 3] * 0.5 + rng.normal(size=(n, 3)) * 0.05
     gt0, est0 = gt.copy(), est.copy()
     df = zhou_ate_snippets(gt, est, length=5, stride=1)
-    assert list(df.columns) == ["start", "zhou_ate", "zhou_ate_rmse"]
+    assert list(df.columns) == ["start", "zhou_ate", "zhou_ate_rmse", "status", "reason"]
+    assert (df["status"] == "ok").all()
     assert len(df) == n - 4
     np.testing.assert_array_equal(df["start"], np.arange(n - 4))
     np.testing.assert_allclose(df["zhou_ate"], _independent_snippet_ates(gt, est, 5), rtol=0, atol=1e-12)

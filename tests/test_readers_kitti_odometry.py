@@ -142,15 +142,14 @@ def test_gap_in_image_numbering(tmp_path):
     assert str(folder / "image_0" / "000002.png") in str(err.value)
 
 
-def test_unreadable_png_is_named_when_loaded(tmp_path):
+def test_unreadable_png_is_named_when_the_sequence_opens(tmp_path):
+    """Every frame's header is checked when the sequence is opened (before any long work), not when it is read."""
     folder = write_kitti_odometry(tmp_path, n=3)
     bad = folder / "image_0" / "000001.png"
     bad.write_bytes(b"not a png at all")
-    seq = open_dataset(tmp_path).sequence("00")
-    seq[0]
     with pytest.raises(DataError) as err:
-        seq[1]
-    assert str(bad) in str(err.value)
+        open_dataset(tmp_path).sequence("00")
+    assert str(bad) in str(err.value) and "cannot decode" in str(err.value)
 
 
 def test_missing_ground_truth_file_named(tmp_path):

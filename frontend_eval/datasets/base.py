@@ -20,6 +20,15 @@ import numpy as np
 
 from ..errors import DataError
 from ..labels import IGNORE_LABEL  # noqa: F401  (re-exported for the readers)
+from .image_header import read_header_size
+
+# Largest max|R^T R - I| accepted for a pose's rotation. Measured: KITTI ground truth, printed with 6-7 significant
+# digits, reaches 2.0e-7 (kitti_odometry_sample/poses/turn_51.txt) and 1.6e-7 (kitti_odometry_07/poses/07.txt);
+# the synthetic generator's poses 1.1e-10 (street, %.9e) and 1.2e-9 (room, %.9g). 1e-3 leaves a margin of 5000x
+# over the real files and still rejects any real mistake (a row scaled by 1.001 gives 2e-3, a scale of 2 gives 3).
+ROTATION_TOLERANCE = 1e-3
+# Largest deviation of a 4x4 pose's last row from 0 0 0 1 (every writer prints those numbers exactly).
+HOMOGENEOUS_ROW_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -283,15 +292,75 @@ def image_size(path: Path) -> tuple[int, int]:
     return int(img.shape[0]), int(img.shape[1])
 
 
-def parse_float_row(text: str, path: Path, line: int, n: int | None = None) -> np.ndarray:
-    """Parse whitespace-separated floats; DataError naming file and line when it does not parse or count != n."""
+def header_or_decoded_size(path: Path) -> tuple[int, int]:
+    """(height, width) from the PNG/JPEG header when it is sound, else from one full decode (DataError naming the
+    file when it is missing or does not decode)."""
+    hw = read_header_size(path)
+    return hw if hw is not None else image_size(path)
+
+
+def frame_size(images: list[Path]) -> tuple[int, int]:
+    """(height, width) of frame 0, after checking (from headers) that every frame's image has that size; DataError
+    naming the first frame of another size with both sizes. Missing files other than frame 0's are left to the
+    frame's read."""
+    hw0 = header_or_decoded_size(images[0])
+    for path in images[1:]:
+        hw = read_header_size(path)
+        if hw is None:
+            if not Path(path).is_file():
+                continue
+            hw = image_size(path)
+        if hw != hw0:
+            raise DataError(path, f"image is {hw[0]}x{hw[1]} (HxW) but frame 0 ({Path(images[0]).name}) is "
+                                  f"{hw0[0]}x{hw0[1]}: every frame of a sequence must have one size")
+    return hw0
+
+
+def parse_float_row(text: str, path: Path, line: int, n: int | None = None, finite: bool = True) -> np.ndarray:
+    """Parse whitespace-separated floats; DataError naming file and line when it does not parse, count != n, or
+    (with ``finite``, the default) a number is nan/inf."""
+    tokens = text.split()
     try:
-        vals = np.array([float(t) for t in text.split()], dtype=np.float64)
+        vals = np.array([float(t) for t in tokens], dtype=np.float64)
     except ValueError:
         raise DataError(path, f"cannot parse numbers from {text.strip()[:60]!r}", line) from None
     if n is not None and vals.size != n:
         raise DataError(path, f"expected {n} numbers, found {vals.size}", line)
+    if finite and not np.all(np.isfinite(vals)):
+        j = int(np.flatnonzero(~np.isfinite(vals))[0])
+        raise DataError(path, f"non-finite number {tokens[j]!r} (number {j + 1} of the line)", line)
     return vals
+
+
+def check_intrinsics(K: np.ndarray, path: Path, lines: tuple[int | None, int | None] = (None, None)) -> np.ndarray:
+    """K[:3, :3] when its focal lengths fx = K[0,0] and fy = K[1,1] are positive; DataError naming the file and
+    the line (``lines``: of fx, of fy) otherwise."""
+    K = np.asarray(K, dtype=np.float64)[:3, :3]
+    for name, value, line in (("fx", K[0, 0], lines[0]), ("fy", K[1, 1], lines[1])):
+        if not value > 0:
+            raise DataError(path, f"intrinsics: {name} must be > 0, found {value:g}", line)
+    return K
+
+
+def rotation_deviation(R: np.ndarray) -> np.ndarray:
+    """max|R^T R - I| of each 3x3 matrix in R (..., 3, 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    return np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
+
+
+def check_rotations(R: np.ndarray, path: Path, lines: list[int | None], tol: float = ROTATION_TOLERANCE) -> None:
+    """DataError naming the file and line of the first of the rotations R (N, 3, 3) with max|R^T R - I| > tol or
+    det(R) <= 0 (``lines[i]``: the line of R[i])."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    dev = rotation_deviation(R)
+    det = np.linalg.det(R)
+    bad = np.flatnonzero(~(dev <= tol) | ~(det > 0))
+    if bad.size:
+        i = int(bad[0])
+        if not dev[i] <= tol:
+            raise DataError(path, f"rotation is not orthonormal: max|R^T R - I| = {dev[i]:.3g} > tolerance {tol:g}",
+                            lines[i])
+        raise DataError(path, f"rotation has det(R) = {det[i]:.6g}, not > 0 (a reflection)", lines[i])
 
 
 def pose_from_3x4_row(row: np.ndarray) -> np.ndarray:

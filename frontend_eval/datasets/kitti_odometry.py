@@ -23,8 +23,9 @@ from .base import (
     Frame,
     Sequence,
     SequenceInfo,
+    check_intrinsics,
     data_lines,
-    image_size,
+    frame_size,
     load_color_gray,
     numbered_files,
     parse_float_row,
@@ -61,6 +62,14 @@ def calib_matrix(calib: dict[str, tuple[np.ndarray, int]], key: str, path: Path,
     if vals.size != n:
         raise DataError(path, f"{key} must have {n} numbers, found {vals.size}", line)
     return vals.reshape(shape)
+
+
+def projection_matrix(calib: dict[str, tuple[np.ndarray, int]], key: str, path: Path) -> np.ndarray:
+    """The 3x4 projection calib[key] after checking its intrinsics (fx, fy > 0; DataError naming file and line)."""
+    P = calib_matrix(calib, key, path, (3, 4))
+    line = calib[key][1]
+    check_intrinsics(P[:3, :3], path, (line, line))
+    return P
 
 
 def camera_offset(P: np.ndarray) -> np.ndarray:
@@ -169,9 +178,9 @@ class KittiOdometrySequence(Sequence):
         n = len(self.images)
 
         calib_path = self.root / "calib.txt"
-        P = calib_matrix(read_calib(calib_path), f"P{self.camera}", calib_path, (3, 4))
+        P = projection_matrix(read_calib(calib_path), f"P{self.camera}", calib_path)
         self.P = P
-        self.src_hw = image_size(self.images[0])
+        self.src_hw = frame_size(self.images)
         self.K = scale_intrinsics(P[:3, :3], self.src_hw, (self.height, self.width))
 
         times_path = self.root / "times.txt"

@@ -22,7 +22,7 @@ from .base import (
     SequenceInfo,
     data_lines,
     existing_folder,
-    image_size,
+    frame_size,
     load_color_gray,
     numbered_files,
     parse_float_row,
@@ -34,6 +34,7 @@ from .kitti_odometry import (
     check_size,
     default_timestamps,
     pick_camera,
+    projection_matrix,
     read_calib,
 )
 
@@ -133,7 +134,7 @@ def read_oxts_packet(path: Path) -> np.ndarray:
     if not lines:
         raise DataError(path, "OXTS file is empty")
     k, s = lines[0]
-    vals = parse_float_row(s, path, k, OXTS_FIELDS)
+    vals = parse_float_row(s, path, k, OXTS_FIELDS, finite=False)
     if not np.all(np.isfinite(vals[:6])):
         raise DataError(path, "non-finite position/orientation", k)
     return vals
@@ -174,8 +175,8 @@ class KittiRawSequence(Sequence):
 
         cam_to_cam = self.calib_dir / CALIB_FILES[0]
         cc = read_calib(cam_to_cam, text_keys=("calib_time",))
-        P = calib_matrix(cc, f"P_rect_0{self.camera}", cam_to_cam, (3, 4))
-        self.src_hw = image_size(self.images[0])
+        P = projection_matrix(cc, f"P_rect_0{self.camera}", cam_to_cam)
+        self.src_hw = frame_size(self.images)
         self.K = scale_intrinsics(P[:3, :3], self.src_hw, (self.height, self.width))
 
         ts_img = self.root / f"image_0{self.camera}" / "timestamps.txt"

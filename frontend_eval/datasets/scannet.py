@@ -13,13 +13,16 @@ import numpy as np
 from ..errors import DataError
 from ..labels import SCANNET20, nyu40_to_scannet20
 from .base import (
+    HOMOGENEOUS_ROW_TOLERANCE,
     Dataset,
     Frame,
     Sequence,
     SequenceInfo,
+    check_intrinsics,
+    check_rotations,
     data_lines,
     existing_folder,
-    image_size,
+    frame_size,
     load_color_gray,
     numbered_files,
     parse_float_row,
@@ -36,12 +39,38 @@ DEPTH_DIVISOR = 1000.0  # uint16 millimetres
 LABEL_TSV = "scannetv2-labels.combined.tsv"
 
 
-def read_matrix(path: Path, rows: int, cols: int, what: str = "matrix file") -> np.ndarray:
-    """A whitespace-separated rows x cols matrix (one row a line); DataError naming file/line when it does not parse."""
+def read_matrix_rows(path: Path, rows: int, cols: int, what: str = "matrix file",
+                     finite: bool = True) -> tuple[np.ndarray, list[int]]:
+    """read_matrix and the 1-based line of each row."""
     lines = data_lines(path, what)
     if len(lines) != rows:
         raise DataError(path, f"expected {rows} rows of {cols} numbers, found {len(lines)} rows")
-    return np.stack([parse_float_row(s, path, k, cols) for k, s in lines])
+    return np.stack([parse_float_row(s, path, k, cols, finite=finite) for k, s in lines]), [k for k, _ in lines]
+
+
+def read_matrix(path: Path, rows: int, cols: int, what: str = "matrix file", finite: bool = True) -> np.ndarray:
+    """A whitespace-separated rows x cols matrix (one row a line); DataError naming file/line when it does not parse
+    or (with ``finite``) holds nan/inf."""
+    return read_matrix_rows(path, rows, cols, what, finite)[0]
+
+
+def read_intrinsics(path: Path) -> np.ndarray:
+    """intrinsic_{color,depth}.txt (4x4, finite) -> its 3x3 K; DataError naming file and line when fx or fy <= 0."""
+    M, lines = read_matrix_rows(path, 4, 4, "intrinsics file")
+    return check_intrinsics(M, path, (lines[0], lines[1]))
+
+
+def read_pose(path: Path) -> np.ndarray | None:
+    """pose/N.txt (4x4 camera-to-world) -> the matrix, or None for ScanNet's invalid poses (any -inf/nan); a valid one
+    must end with the row 0 0 0 1 and hold an orthonormal rotation with det > 0 (DataError naming file and line)."""
+    T, lines = read_matrix_rows(path, 4, 4, "pose file", finite=False)
+    if not np.all(np.isfinite(T)):
+        return None
+    dev = float(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max())
+    if not dev <= HOMOGENEOUS_ROW_TOLERANCE:
+        raise DataError(path, f"last row must be 0 0 0 1, found {' '.join(f'{v:g}' for v in T[3])}", lines[3])
+    check_rotations(T[None, :3, :3], path, [lines[0]])
+    return T
 
 
 def read_label_map(path: Path) -> np.ndarray:
@@ -133,14 +162,14 @@ class ScanNetSequence(Sequence):
         self.frame_ids = [int(p.stem) for p in self.images]
         n = len(self.images)
 
-        Kc = read_matrix(self.root / "intrinsic" / "intrinsic_color.txt", 4, 4, "intrinsics file")
-        self.src_hw = image_size(self.images[0])
+        Kc = read_intrinsics(self.root / "intrinsic" / "intrinsic_color.txt")
+        self.src_hw = frame_size(self.images)
         self.K = scale_intrinsics(Kc[:3, :3], self.src_hw, hw)
         self.timestamps = np.array(self.frame_ids, dtype=np.float64) / 30.0  # frame number at ScanNet's 30 Hz
 
         self.depth_dir = self.root / "depth" if (self.root / "depth").is_dir() else None
         kd_path = self.root / "intrinsic" / "intrinsic_depth.txt"
-        self.K_depth = read_matrix(kd_path, 4, 4, "intrinsics file")[:3, :3] if kd_path.is_file() else None
+        self.K_depth = read_intrinsics(kd_path) if kd_path.is_file() else None
         self._grid = None
 
         self.poses = None
@@ -148,8 +177,8 @@ class ScanNetSequence(Sequence):
         if (self.root / "pose").is_dir():
             poses = np.empty((n, 4, 4))
             for i, fid in enumerate(self.frame_ids):
-                T = read_matrix(self.root / "pose" / f"{fid}.txt", 4, 4, "pose file")
-                if np.all(np.isfinite(T)):
+                T = read_pose(self.root / "pose" / f"{fid}.txt")
+                if T is not None:
                     poses[i] = T
                 else:
                     poses[i] = np.nan

@@ -17,9 +17,10 @@ from .base import (
     Frame,
     Sequence,
     SequenceInfo,
+    check_intrinsics,
     data_lines,
     existing_folder,
-    image_size,
+    frame_size,
     load_color_gray,
     parse_float_row,
     read_depth,
@@ -41,13 +42,19 @@ TUM_INTRINSICS = {
 
 
 def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
-    """A TUM 'timestamp filename' list (# comments) -> timestamps (N,), filenames; DataError naming file/line."""
+    """A TUM 'timestamp filename' list (# comments) -> timestamps (N,), filenames; DataError naming file/line when a
+    line does not parse or repeats an earlier line's timestamp."""
     ts, names = [], []
+    seen: dict[float, int] = {}
     for k, s in data_lines(path, "file list"):
         parts = s.replace(",", " ").split()
         if len(parts) < 2:
             raise DataError(path, f"expected 'timestamp filename', found {s[:60]!r}", k)
-        ts.append(parse_float_row(parts[0], path, k, 1)[0])
+        t = float(parse_float_row(parts[0], path, k, 1)[0])
+        if t in seen:
+            raise DataError(path, f"timestamp {parts[0]} repeats the one on line {seen[t]}", k)
+        seen[t] = k
+        ts.append(t)
         names.append(parts[1])
     return np.asarray(ts, dtype=np.float64), names
 
@@ -59,7 +66,7 @@ def camera_from_name(name: str) -> str:
 
 
 def read_intrinsics_file(path: Path) -> tuple[float, float, float, float]:
-    """calib.txt: first data line 'fx fy cx cy [distortion...]'."""
+    """calib.txt: first data line 'fx fy cx cy [distortion...]' (finite, fx and fy > 0)."""
     lines = data_lines(path, "calibration file")
     if not lines:
         raise DataError(path, "calibration file is empty (expected 'fx fy cx cy')")
@@ -67,7 +74,9 @@ def read_intrinsics_file(path: Path) -> tuple[float, float, float, float]:
     vals = parse_float_row(s, path, k)
     if vals.size < 4:
         raise DataError(path, f"expected 'fx fy cx cy', found {vals.size} numbers", k)
-    return tuple(float(v) for v in vals[:4])
+    fx, fy, cx, cy = (float(v) for v in vals[:4])
+    check_intrinsics(intrinsic_matrix(fx, fy, cx, cy), path, (k, k))
+    return fx, fy, cx, cy
 
 
 def intrinsic_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -106,7 +115,7 @@ class TumRgbdSequence(Sequence):
             cam = camera_from_name(self.root.name)
             fx, fy, cx, cy = TUM_INTRINSICS[cam]
             self.intrinsics_source = f"{cam} (TUM default)" if cam != "default" else "ROS default"
-        self.src_hw = image_size(self.images[0])
+        self.src_hw = frame_size(self.images)
         self.K = scale_intrinsics(intrinsic_matrix(fx, fy, cx, cy), self.src_hw, (self.height, self.width))
 
         self.depth_files: list[Path | None] | None = None

@@ -105,8 +105,12 @@ def zhou_ate_snippets(gt_poses: np.ndarray, est_poses: np.ndarray, length: int =
 
     Both trajectories (N, 4, 4) camera-to-world are re-expressed relative to each window's first frame
     (inv(T_w_c0) @ T_w_ci) and only positions are compared. Windows are laid over the runs of frames where both
-    poses are finite. Columns: ``start`` (first frame index), ``zhou_ate``, ``zhou_ate_rmse`` (NaN where undefined).
-    Each window is scored by its own ``zhou_ate`` call so every number is bit-identical to SfMLearner's reductions.
+    poses are finite. Columns: ``start`` (first frame index), ``zhou_ate``, ``zhou_ate_rmse`` (NaN where undefined),
+    ``status`` ("ok" / "degenerate") and ``reason`` ("" where ok).
+    A window over which the estimate is stationary (``is_stationary`` of its world-frame positions) is degenerate:
+    SfMLearner's scale fit is then 0/0, or a fit to the round-off of inv(T0) @ Ti, so its values are NaN.
+    Every other window is scored by its own ``zhou_ate`` call so every number is bit-identical to SfMLearner's
+    reductions.
     """
     gt = np.asarray(gt_poses, dtype=np.float64)
     est = np.asarray(est_poses, dtype=np.float64)
@@ -115,17 +119,30 @@ def zhou_ate_snippets(gt_poses: np.ndarray, est_poses: np.ndarray, length: int =
         if a.ndim != 3 or a.shape[1:] != (4, 4):
             raise ValueError(f"{name} must have shape (N, 4, 4), got {a.shape}")
     finite = np.isfinite(gt.reshape(len(gt), -1)).all(axis=1) & np.isfinite(est.reshape(len(est), -1)).all(axis=1)
-    starts, ates, rmses = [], [], []
+    starts, ates, rmses, statuses, reasons = [], [], [], [], []
     for idx in snippet_windows(finite, length, stride):
+        starts.append(int(idx[0]))
+        if is_stationary(est[idx, :3, 3]):
+            ates.append(math.nan)
+            rmses.append(math.nan)
+            statuses.append("degenerate")
+            reasons.append(f"the estimate is stationary: its positions agree to a relative {STATIONARY_RTOL:g}, "
+                           "so the scale fit is undefined")
+            continue
         g = relative_positions(gt[idx])
         p = relative_positions(est[idx])
-        starts.append(int(idx[0]))
-        ates.append(zhou_ate(g, p))
-        rmses.append(zhou_ate_rmse(g, p))
+        ate, rmse = zhou_ate(g, p), zhou_ate_rmse(g, p)
+        ates.append(ate)
+        rmses.append(rmse)
+        ok = math.isfinite(ate) and math.isfinite(rmse)
+        statuses.append("ok" if ok else "degenerate")
+        reasons.append("" if ok else "non-finite result (scale 0/0 or overflow)")
     return pd.DataFrame({
         "start": np.asarray(starts, dtype=np.int64),
         "zhou_ate": np.asarray(ates, dtype=np.float64),
         "zhou_ate_rmse": np.asarray(rmses, dtype=np.float64),
+        "status": pd.Series(statuses, dtype=object),
+        "reason": pd.Series(reasons, dtype=object),
     })
 
 
@@ -197,6 +214,24 @@ def is_collinear(xyz: np.ndarray, rtol: float = COLLINEAR_RTOL) -> bool:
     c = c - c.mean(axis=0)
     sv = np.linalg.svd(c, compute_uv=False)
     return bool(sv[0] == 0 or sv[1] <= rtol * sv[0])
+
+
+#: Relative tolerance on the spread of positions below which a trajectory counts as stationary.
+STATIONARY_RTOL = 1e-10
+
+
+def is_stationary(xyz: np.ndarray, rtol: float = STATIONARY_RTOL) -> bool:
+    """True when positions coincide to a relative tolerance: max_i |p_i - p_0| <= rtol * max_i |p_i| (all zero too).
+
+    Measured against the positions' own magnitude, so the test does not depend on the units, nor on the rounding
+    that re-expressing far-from-origin positions in another frame adds (about 1e-16 of their magnitude).
+    """
+    p = np.asarray(xyz, dtype=np.float64)
+    if len(p) == 0:
+        return True
+    spread = float(np.max(np.linalg.norm(p - p[0], axis=1)))
+    size = float(np.max(np.linalg.norm(p, axis=1)))
+    return bool(spread <= rtol * size)
 
 
 def _poses_for_evo(x: np.ndarray) -> list[np.ndarray]:

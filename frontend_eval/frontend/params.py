@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..validation import check_number
 from .tracking import TrackingParams
 
 
@@ -18,14 +19,12 @@ class KeyframeParams:
     min_valid_ratio: float = 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
 
     def __post_init__(self):
-        if not self.sigma0_ratio > 0:
-            raise ValueError(f"sigma0_ratio must be > 0, got {self.sigma0_ratio}")
-        if not self.alpha0_plus_beta0 > 0:
-            raise ValueError(f"alpha0_plus_beta0 must be > 0, got {self.alpha0_plus_beta0}")
-        if self.max_frames < 1:
-            raise ValueError(f"max_frames must be >= 1, got {self.max_frames}")
-        if not 0 <= self.min_valid_ratio <= 1:
-            raise ValueError(f"min_valid_ratio must be in [0, 1], got {self.min_valid_ratio}")
+        """ValueError naming the field when a value is outside its range."""
+        check_number("sigma0_ratio", self.sigma0_ratio, gt=0)
+        check_number("alpha0_plus_beta0", self.alpha0_plus_beta0, gt=0)
+        check_number("mask_eps", self.mask_eps, gt=0, lt=0.5)
+        check_number("max_frames", self.max_frames, ge=1, integer=True)
+        check_number("min_valid_ratio", self.min_valid_ratio, ge=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -43,10 +42,16 @@ class DepthSearchParams:
     cpu_chunk_pixels: int = 65536  # on the CPU, search at most this many pixels (batch x image) at a time (cache), px
 
     def __post_init__(self):
-        if self.n_samples < 2:
-            raise ValueError(f"n_samples must be >= 2, got {self.n_samples}")
+        """ValueError naming the field when a value is outside its range."""
+        check_number("n_samples", self.n_samples, ge=2, integer=True)
+        check_number("n_sigma", self.n_sigma, gt=0)
+        check_number("ncc_threshold", self.ncc_threshold, ge=-1, le=1)
+        check_number("min_patch_std", self.min_patch_std, ge=0)
         if self.patch_depth not in ("centre", "per_pixel"):
             raise ValueError(f"patch_depth must be 'centre' or 'per_pixel', got {self.patch_depth!r}")
+        check_number("min_inv_depth", self.min_inv_depth, gt=0)
+        check_number("tau_lambda_px", self.tau_lambda_px, gt=0)
+        check_number("cpu_chunk_pixels", self.cpu_chunk_pixels, ge=0, integer=True)
 
 
 @dataclass(frozen=True)
@@ -58,8 +63,11 @@ class PosteriorParams:
     failed_match_penalty: bool = True  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -
 
     def __post_init__(self):
-        if not self.inv_depth_range > 0:
-            raise ValueError(f"inv_depth_range must be > 0, got {self.inv_depth_range}")
+        """ValueError naming the field when a value is outside its range."""
+        check_number("inv_depth_range", self.inv_depth_range, gt=0)
+        check_number("min_sigma2", self.min_sigma2, gt=0)
+        if not isinstance(self.failed_match_penalty, bool):
+            raise ValueError(f"failed_match_penalty must be true or false, got {self.failed_match_penalty!r}")
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,10 @@ class SemanticParams:
     """Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion)."""
 
     min_inlier_prob: float = 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
+
+    def __post_init__(self):
+        """ValueError naming the field when a value is outside its range."""
+        check_number("min_inlier_prob", self.min_inlier_prob, ge=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -84,5 +96,12 @@ class FrontendParams:
     invalid_prediction: str = "error"  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -
 
     def __post_init__(self):
+        """ValueError naming the field when a value is outside its range."""
+        if not isinstance(self.constant_motion, bool):
+            raise ValueError(f"constant_motion must be true or false, got {self.constant_motion!r}")
+        if isinstance(self.initial_forward_guesses, (str, bytes)) or not hasattr(self.initial_forward_guesses, "__len__"):
+            raise ValueError(f"initial_forward_guesses must be a list of numbers, got {self.initial_forward_guesses!r}")
+        for i, g in enumerate(self.initial_forward_guesses):
+            check_number(f"initial_forward_guesses[{i}]", g, gt=0)
         if self.invalid_prediction not in ("error", "mask"):
             raise ValueError(f"invalid_prediction must be 'error' or 'mask', got {self.invalid_prediction!r}")

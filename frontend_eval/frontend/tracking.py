@@ -34,8 +34,10 @@ from torch import Tensor
 
 from frontend_eval import geometry as G
 from frontend_eval import native
+from frontend_eval.validation import check_number
 
-__all__ = ["TrackingParams", "TrackingResult", "constant_motion_guess", "photometric_cost", "track"]
+__all__ = ["TrackingParams", "TrackingResult", "check_iterations", "constant_motion_guess", "photometric_cost",
+           "track"]
 
 
 @dataclass(frozen=True)
@@ -43,7 +45,7 @@ class TrackingParams:
     """Settings of the direct image alignment (defaults after DSO / LSD-SLAM, see design/references.md)."""
 
     pyramid_levels: int = 4  # number of pyramid levels (level 0 = full resolution), -
-    iterations: tuple = (20, 20, 15, 10)  # max iterations per level, coarse -> fine, one per level, -
+    iterations: tuple[int, ...] = (20, 20, 15, 10)  # max iterations per level, coarse -> fine, one per level, -
     huber_delta: float = 9.0 / 255.0  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
     w_affine: float = 1e-4  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
     solver: str = "gn"  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
@@ -64,18 +66,47 @@ class TrackingParams:
     min_image_std: float = 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
 
     def __post_init__(self):
-        if self.pyramid_levels < 1:
-            raise ValueError(f"pyramid_levels must be >= 1, got {self.pyramid_levels}")
-        if len(self.iterations) != self.pyramid_levels:
-            raise ValueError(
-                f"iterations needs one entry per level ({self.pyramid_levels}), got {tuple(self.iterations)}"
-            )
+        """ValueError naming the field when a value is outside its range (inf allowed on the 'fail if above' bounds)."""
+        check_number("pyramid_levels", self.pyramid_levels, ge=1, integer=True)
+        object.__setattr__(self, "iterations", check_iterations(self.iterations, self.pyramid_levels))
+        check_number("huber_delta", self.huber_delta, gt=0)
+        check_number("w_affine", self.w_affine, ge=0)
         if self.solver not in ("gn", "lm"):
             raise ValueError(f"solver must be 'gn' or 'lm', got {self.solver!r}")
-        if self.huber_delta <= 0:
-            raise ValueError(f"huber_delta must be > 0, got {self.huber_delta}")
-        if self.w_affine < 0:
-            raise ValueError(f"w_affine must be >= 0, got {self.w_affine}")
+        check_number("lm_lambda0", self.lm_lambda0, gt=0)
+        check_number("min_valid_ratio", self.min_valid_ratio, ge=0, le=1)
+        check_number("step_tol", self.step_tol, gt=0)
+        check_number("rel_cost_tol", self.rel_cost_tol, gt=0)
+        check_number("min_z", self.min_z, gt=0)
+        check_number("max_translation_jump", self.max_translation_jump, gt=0, finite=False)
+        check_number("max_rotation_jump_deg", self.max_rotation_jump_deg, gt=0, finite=False)
+        check_number("max_cost_increase", self.max_cost_increase, ge=0, finite=False)
+        if not isinstance(self.accumulate_float64, (bool, np.bool_)):
+            raise ValueError(f"accumulate_float64 must be true or false, got {self.accumulate_float64!r}")
+        check_number("multistart_levels", self.multistart_levels, ge=0, integer=True)
+        check_number("cpu_chunk_pixels", self.cpu_chunk_pixels, ge=0, integer=True)
+        check_number("min_affine_gain", self.min_affine_gain, ge=0)
+        check_number("max_affine_gain", self.max_affine_gain, gt=0, finite=False)
+        if not self.min_affine_gain < self.max_affine_gain:
+            raise ValueError(f"min_affine_gain ({self.min_affine_gain:g}) must be below max_affine_gain "
+                             f"({self.max_affine_gain:g})")
+        check_number("min_image_std", self.min_image_std, ge=0)
+
+
+def check_iterations(iterations, levels: int) -> tuple[int, ...]:
+    """``iterations`` as a tuple of ints, one per pyramid level, each >= 0 and at least one > 0; else ValueError."""
+    if isinstance(iterations, (str, bytes)) or not hasattr(iterations, "__len__"):
+        raise ValueError(f"iterations must be a list of {levels} integers (one per pyramid level), got {iterations!r}")
+    its = tuple(iterations)
+    if len(its) != levels:
+        raise ValueError(f"iterations needs one entry per level ({levels}), got {its}")
+    bad = [v for v in its if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 0]
+    if bad:
+        raise ValueError(f"iterations must be integers >= 0 (max iterations per level, coarse -> fine), got {its}: "
+                         f"{bad[0]!r} is not")
+    if not any(v > 0 for v in its):
+        raise ValueError(f"iterations must have at least one level with > 0 iterations, got {its}")
+    return tuple(int(v) for v in its)
 
 
 @dataclass

@@ -15,6 +15,8 @@ A checkpoint is a dict of tensors, numbers, strings, lists and dicts (``torch.lo
 
 from __future__ import annotations
 
+import pickle
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -32,6 +34,7 @@ __all__ = [
     "MODELS",
     "build_dispnet",
     "build_posenet",
+    "file_format",
     "is_torchscript",
     "load_checkpoint",
     "resolve_checkpoint",
@@ -58,6 +61,59 @@ def resolve_checkpoint(path: str | Path) -> Path:
     return p
 
 
+#: What a zip archive starts with (torch.save since PyTorch 1.6, and torch.jit.save).
+ZIP_MAGIC = b"PK\x03\x04"
+#: What a legacy torch.save file (``_use_new_zipfile_serialization=False``) starts with: torch's magic number
+#: pickled with protocol 2..5 (torch.save's default is 2).
+LEGACY_MAGICS = tuple(pickle.dumps(torch.serialization.MAGIC_NUMBER, protocol=p) for p in range(2, 6))
+#: Formats the network loaders know.
+FORMATS = ("torchscript", "torch_zip", "torch_legacy")
+
+
+def file_format(path: str | Path) -> str:
+    """'torchscript', 'torch_zip' (torch.save) or 'torch_legacy' (torch.save, pre-1.6 format), told by the file's
+    magic bytes and, for a zip archive, its entries; DataError naming the file when it is none of them."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(max(len(m) for m in LEGACY_MAGICS))
+    except OSError as exc:
+        raise DataError(path, f"cannot read ({describe(exc)})") from None
+    if any(head.startswith(m) for m in LEGACY_MAGICS):
+        return "torch_legacy"
+    if head.startswith(ZIP_MAGIC):
+        try:
+            with zipfile.ZipFile(path) as z:
+                names = z.namelist()
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise DataError(path, f"not a checkpoint or TorchScript file: a damaged zip archive ({describe(exc)})") \
+                from None
+        if any(n.endswith("/constants.pkl") for n in names) and any("/code/" in n for n in names):
+            return "torchscript"
+        if any(n.endswith("/data.pkl") or n == "data.pkl" for n in names):
+            return "torch_zip"
+        raise DataError(path, "not a checkpoint or TorchScript file: a zip archive without torch's data.pkl "
+                              f"({len(names)} entries, e.g. {names[0] if names else 'none'})")
+    shown = head[:8]
+    raise DataError(path, f"not a checkpoint or TorchScript file (cannot read as a checkpoint: it begins {shown!r}, "
+                          "neither the zip archive torch.save and torch.jit.save write nor a legacy torch.save pickle)")
+
+
+def load_failure_reason(exc: BaseException) -> str:
+    """Why torch.load (weights-only) refused a file, in our words: never torch's advice to load it unsafely."""
+    text = str(exc)
+    if "weights_only" not in text and "WeightsUnpickler" not in text:
+        return f"cannot read as a checkpoint ({describe(exc)})"
+    m = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+    if m:
+        return (f"holds pickled objects other than tensors, numbers, strings, lists and dicts ({m.group(1)}): "
+                "only weights-only checkpoints are loaded (as `frontend-eval train` writes them)")
+    m = re.search(r"WeightsUnpickler error:\s*(.*?)\s*(?:Check the documentation|$)", text, re.S)
+    detail = " ".join(m.group(1).split()) if m and m.group(1).strip() else "unreadable pickle"
+    return (f"cannot read as a weights-only checkpoint ({detail}): the pickle inside is damaged or is not one; "
+            "only weights-only checkpoints are loaded")
+
+
 def is_torchscript(path: str | Path) -> bool:
     """True when ``path`` is a TorchScript archive (torch.jit.save: a zip holding constants.pkl and code/)."""
     try:
@@ -77,12 +133,12 @@ def save_checkpoint(path: str | Path, content: dict[str, Any]) -> Path:
 def load_checkpoint(path: str | Path, model: str | None = None) -> dict[str, Any]:
     """Read and validate a checkpoint (DataError naming the file when it is not one of ours, or not ``model``)."""
     path = resolve_checkpoint(path)
-    if is_torchscript(path):
+    if file_format(path) == "torchscript":
         raise DataError(path, "this is a TorchScript module, not a frontend-eval training checkpoint")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
-        raise DataError(path, f"cannot read as a checkpoint ({describe(exc)})") from None
+        raise DataError(path, load_failure_reason(exc)) from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise DataError(path, f"not a frontend-eval checkpoint (no format={CHECKPOINT_FORMAT!r} entry); "
                               "a TorchScript module must be saved with torch.jit.save")

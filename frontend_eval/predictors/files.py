@@ -85,7 +85,7 @@ def read_inv_depth(path: Path) -> np.ndarray:
     bad = ~np.isfinite(a) | (a <= 0)
     if bad.any():
         raise DataError(path, f"{what} must be finite and > 0; {int(bad.sum())} pixels are not "
-                              f"(e.g. {a[bad].flat[0]!r})")
+                              f"(e.g. {float(a[bad].flat[0])!r})")
     return a if what == "inverse depth" else (1.0 / a).astype(np.float32)
 
 

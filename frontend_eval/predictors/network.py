@@ -31,7 +31,9 @@ TorchScript contract:
 
 Any other output (another type, rank, batch size or image size, non-finite values, inverse depth <= 0, a mask
 outside [0, 1], another class count) is a DataError naming the module file, the output key and the shape found vs
-expected; a file that cannot be loaded is a DataError naming it.
+expected; a file that cannot be loaded is a DataError naming it. The file's format is told by its magic bytes before
+anything is loaded (``networks.checkpoint.file_format``): anything but a torch.save / torch.jit.save file is refused
+as "not a checkpoint or TorchScript file", and checkpoints are only ever loaded weights-only.
 
 Frames are run through the network ``batch_size`` at a time (one batched forward). A frame's prediction does not
 depend on its batch beyond floating-point rounding: CPU convolution kernels may accumulate in another order for
@@ -110,7 +112,12 @@ def load_torchscript(path: Path, device: torch.device) -> torch.jit.ScriptModule
             warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit is deprecated in favour of torch.export
             module = torch.jit.load(str(path), map_location=device)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad archive
-        raise DataError(path, f"cannot load as a TorchScript module ({describe(exc)})") from None
+        from ..networks.checkpoint import load_failure_reason
+
+        reason = load_failure_reason(exc)
+        if reason.startswith("cannot read as a checkpoint"):
+            reason = f"cannot load as a TorchScript module ({describe(exc)})"
+        raise DataError(path, reason) from None
     return module.eval()
 
 
@@ -120,14 +127,14 @@ class _Net:
     def __init__(self, path: Path, role: str, device: torch.device):
         from ..networks.checkpoint import (
             build_dispnet,
-            is_torchscript,
+            file_format,
             load_checkpoint,
             resolve_checkpoint,
         )
 
         self.path = resolve_checkpoint(path)
         self.role = role  # depth | semantic
-        self.torchscript = is_torchscript(self.path)
+        self.torchscript = file_format(self.path) == "torchscript"  # DataError first when it is neither format
         self.resolution: tuple[int, int] | None = None
         self.class_names: list[str] | None = None
         self.info: dict[str, Any] = {"path": str(self.path.resolve()), "format": "torchscript" if self.torchscript

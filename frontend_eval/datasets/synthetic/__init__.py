@@ -25,12 +25,15 @@ Deterministic by seed (see ``camera.stream``); a shorter sequence is a prefix of
 from __future__ import annotations
 
 import multiprocessing
+import os
+import shutil
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ...errors import ConfigError
 from ...labels import CITYSCAPES_ID
 from .camera import Exposure, apply_sensor, kitti_intrinsics, scannet_intrinsics, stream
 from .render import Renderer
@@ -46,7 +49,75 @@ NOISE_SIGMA = 1.5 / 255.0
 # Render world (y down) -> written room world (z up): x' = x, y' = z, z' = -y.
 _Y_DOWN_TO_Z_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
 
-__all__ = ["DEFAULT_SIZE", "SCENES", "generate"]
+__all__ = ["DEFAULT_SIZE", "MAX_FRAMES", "SCENES", "check_disk_space", "check_frames", "estimated_disk_bytes",
+           "generate"]
+
+#: Disk one rendered frame takes: (fixed bytes, bytes per pixel), fitted (least squares, within 5 %) to what
+#: renders wrote per frame (allocated blocks on ext4 with 4 KiB blocks, frames 4..12 of seed 3):
+#: street 68.1 KB at 64x208, 195.6 KB at 128x416, 670.7 KB at 256x832 (5 PNGs a frame, about 2 KB of poses, times
+#: and moving-object JSON); room 32.8 KB at 120x160, 89.6 KB at 240x320, 282.1 KB at 480x640 (JPEG, 2 PNGs, a
+#: pose file). The fixed part is mostly the small files' block rounding.
+DISK_PER_FRAME = {"street": (31_400, 3.0), "room": (19_600, 0.86)}
+
+#: Memory generate holds per frame until the end, where it writes the poses and metadata of all frames at once
+#: (measured with tracemalloc): street about 17 KB (the pose record with about 11 moving cars' poses, 4.1 KB, the
+#: scene's per-frame camera path and road table, 0.3 KB, and the moving-object JSON built by the writer, 11.7 KB at
+#: its peak); room about 0.9 KB (the pose record and the pose files' text).
+MEMORY_PER_FRAME = {"street": 17_000, "room": 900}
+
+#: Most frames one render may have: memory grows with the frame count (MEMORY_PER_FRAME; 1.7 GB for a street at
+#: this cap), and so does the time spent before the first frame is written (the street's path is laid out frame by
+#: frame, about 0.12 ms a frame). KITTI odometry's longest sequence has 4661 frames.
+MAX_FRAMES = 100_000
+
+
+def estimated_disk_bytes(scene: str, frames: int, height: int, width: int) -> int:
+    """Bytes a render of ``frames`` frames at height x width writes: frames * (fixed + per-pixel * H * W)."""
+    fixed, per_px = DISK_PER_FRAME[scene]
+    return int(frames * (fixed + per_px * height * width))
+
+
+def nearest_existing_folder(path: str | Path) -> Path:
+    """``path`` itself or its nearest parent folder that exists (where a new OUT would be created)."""
+    p = Path(os.path.abspath(path))
+    while not p.is_dir() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def mount_point(folder: str | Path) -> Path:
+    """The mount point of the file system holding the existing ``folder``."""
+    p = Path(os.path.realpath(folder))
+    while not os.path.ismount(p) and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _gb(n: float) -> str:
+    """Bytes as GB: 3 significant digits, whole GB with thousands separators from 1000 GB on."""
+    v = n / 1e9
+    return f"{v:,.0f} GB" if v >= 1000 else f"{v:.3g} GB"
+
+
+def check_frames(scene: str, frames: int, height: int, width: int) -> None:
+    """ConfigError when ``frames`` is over MAX_FRAMES, saying why the cap is there."""
+    if frames > MAX_FRAMES:
+        per = MEMORY_PER_FRAME[scene]
+        raise ConfigError(f"--frames {frames} is over the maximum of {MAX_FRAMES} frames: rendering keeps about "
+                          f"{per / 1e3:.3g} KB per {scene} frame in memory until it writes every frame's pose at the "
+                          f"end ({_gb(per * frames)} for {frames} frames, {_gb(per * MAX_FRAMES)} at the cap) and "
+                          f"would write about {_gb(estimated_disk_bytes(scene, frames, height, width))} at "
+                          f"{height}x{width}; render several shorter sequences (--seed, --name) instead")
+
+
+def check_disk_space(scene: str, out: str | Path, frames: int, height: int, width: int) -> None:
+    """ConfigError when the render would need more disk than is free where OUT is (or would be) created."""
+    need = estimated_disk_bytes(scene, frames, height, width)
+    folder = nearest_existing_folder(out)
+    free = shutil.disk_usage(folder).free
+    if need > free:
+        raise ConfigError(f"{out}: would need about {_gb(need)} for {frames} frames at {height}x{width}; "
+                          f"{_gb(free)} free on {mount_point(folder)}")
 
 
 def _pose(R: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -108,6 +179,9 @@ def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | 
 
     ``workers`` > 1 renders frames in that many spawned processes (the output is byte-identical; a script using it
     needs the usual ``if __name__ == "__main__":`` guard). Default 1: no subprocesses.
+
+    Refused up front (ConfigError) before anything is written: more than ``MAX_FRAMES`` frames, or more disk
+    (``estimated_disk_bytes``) than is free where ``out`` is or would be created.
     """
     if scene not in SCENES:
         raise ValueError(f"unknown scene {scene!r} (use one of {', '.join(SCENES)})")
@@ -118,6 +192,8 @@ def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | 
     frames, seed, traffic = int(frames), int(seed), bool(traffic)
     h0, w0 = DEFAULT_SIZE[scene]
     h, w = int(height or h0), int(width or w0)
+    check_frames(scene, frames, h, w)
+    check_disk_space(scene, out, frames, h, w)
     name = name or f"{scene}_s{seed}"
     out = Path(out)
     workers = 1 if workers is None else max(1, int(workers))
