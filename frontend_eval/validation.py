@@ -4,10 +4,21 @@ turns it into a ConfigError naming the section and file)."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
-__all__ = ["check_number"]
+__all__ = ["check_number", "unique_names"]
+
+
+def unique_names(names: list[str], what: str, spec: str) -> list[str]:
+    """``names`` without repeats, in order, with a UserWarning naming each name ``spec`` gives more than once."""
+    unique = list(dict.fromkeys(names))
+    for n in unique:
+        if names.count(n) > 1:
+            warnings.warn(f"{what} {n!r} is given {names.count(n)} times in {spec!r}: it runs once", UserWarning,
+                          stacklevel=3)
+    return unique
 
 
 def _bounds_text(gt, ge, lt, le) -> str:

@@ -3,11 +3,10 @@ down-weighting (D.W.) are on."""
 
 from __future__ import annotations
 
-import warnings
-from collections import Counter
 from dataclasses import dataclass
 
 from ..errors import ConfigError
+from ..validation import unique_names
 
 
 @dataclass(frozen=True)
@@ -41,19 +40,10 @@ def get_setting(name: str) -> Setting:
     return SETTINGS[name]
 
 
-def repeated_names(names: list[str]) -> dict[str, int]:
-    """{name: count} of the names given more than once, in the order they first appear."""
-    counts = Counter(names)
-    return {n: counts[n] for n in dict.fromkeys(names) if counts[n] > 1}
-
-
 def parse_settings(spec: str) -> list[Setting]:
     """A comma-separated list of setting names -> Settings, in the order given; a repeated name is run once, with a
     UserWarning naming it."""
     names = [s.strip() for s in spec.split(",") if s.strip()]
     if not names:
         raise ConfigError("no setting given (valid: " + ", ".join(SETTINGS) + ")")
-    out = [get_setting(n) for n in dict.fromkeys(names)]
-    for n, k in repeated_names(names).items():
-        warnings.warn(f"setting {n!r} is given {k} times in {spec!r}: it runs once", UserWarning, stacklevel=2)
-    return out
+    return [get_setting(n) for n in unique_names(names, "setting", spec)]

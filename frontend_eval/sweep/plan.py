@@ -11,6 +11,7 @@ from ..datasets import open_dataset
 from ..errors import ConfigError
 from ..evaluation.snippets import make_snippets
 from ..frontend.settings import SETTINGS, parse_settings
+from ..validation import unique_names
 
 METHODS = ("frontend", "orb_short")  # the front-end under its settings, and the measured ORB baseline
 PROTOCOLS = ("snippets", "sequence")
@@ -66,16 +67,6 @@ def protocol_of(protocol: str, length: int) -> str:
     return "kitti_snippets" if length <= KITTI_MAX_LENGTH else "scannet_snippets"
 
 
-def warn_repeats(names: list[str], what: str, spec: str) -> list[str]:
-    """``names`` without repeats, in order, with a warning naming each name given more than once in ``spec``."""
-    unique = list(dict.fromkeys(names))
-    for n in unique:
-        if names.count(n) > 1:
-            warnings.warn(f"{what} {n!r} is given {names.count(n)} times in {spec!r}: it runs once", UserWarning,
-                          stacklevel=3)
-    return unique
-
-
 def parse_methods(spec: str) -> list[str]:
     """A comma-separated method list, checked (ConfigError naming an unknown one; a repeat warns)."""
     names = [m.strip() for m in spec.split(",") if m.strip()]
@@ -84,14 +75,14 @@ def parse_methods(spec: str) -> list[str]:
     for m in names:
         if m not in METHODS:
             raise ConfigError(f"unknown method {m!r} (valid: {', '.join(METHODS)})")
-    return warn_repeats(names, "method", spec)
+    return unique_names(names, "method", spec)
 
 
 def parse_sequences(spec: str | None) -> tuple[str, ...]:
     """'09,10' -> ('09', '10'); None or '' -> () (all); a repeat warns."""
     if not spec:
         return ()
-    return tuple(warn_repeats([s.strip() for s in spec.split(",") if s.strip()], "sequence", spec))
+    return tuple(unique_names([s.strip() for s in spec.split(",") if s.strip()], "sequence", spec))
 
 
 def plan_units(sources: list[Source], settings: list[str], methods: list[str], protocol: str,
