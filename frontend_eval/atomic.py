@@ -44,14 +44,20 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
 
 
+def nearest_existing(path: str | Path) -> Path:
+    """``path`` itself, or its nearest parent that exists (a folder, or a file standing where a folder should)."""
+    p = Path(os.path.abspath(path))
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
 def writable_folder(path: str | Path, what: str = "output folder", keep: bool = False) -> Path:
     """Check, before any work, that ``path`` can be created and written (a file made and removed in it): DataError
     naming it and what stops it (a parent that is a file, no permission, a read-only file system). Folders this
     made are removed again unless ``keep``."""
     p = Path(path)
-    ancestor = p
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
+    ancestor = nearest_existing(p)
     if ancestor.exists() and not ancestor.is_dir():
         raise DataError(p, f"cannot use as the {what}: {ancestor} is a file, not a folder")
     created = [d for d in (p, *p.parents) if not d.exists()]

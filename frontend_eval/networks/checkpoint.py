@@ -35,7 +35,6 @@ __all__ = [
     "build_dispnet",
     "build_posenet",
     "file_format",
-    "is_torchscript",
     "load_checkpoint",
     "resolve_checkpoint",
     "save_checkpoint",
@@ -112,16 +111,6 @@ def load_failure_reason(exc: BaseException) -> str:
     detail = " ".join(m.group(1).split()) if m and m.group(1).strip() else "unreadable pickle"
     return (f"cannot read as a weights-only checkpoint ({detail}): the pickle inside is damaged or is not one; "
             "only weights-only checkpoints are loaded")
-
-
-def is_torchscript(path: str | Path) -> bool:
-    """True when ``path`` is a TorchScript archive (torch.jit.save: a zip holding constants.pkl and code/)."""
-    try:
-        with zipfile.ZipFile(path) as z:
-            names = z.namelist()
-    except (zipfile.BadZipFile, OSError):
-        return False
-    return any(n.endswith("/constants.pkl") for n in names) and any("/code/" in n for n in names)
 
 
 def save_checkpoint(path: str | Path, content: dict[str, Any]) -> Path:

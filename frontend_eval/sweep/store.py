@@ -212,6 +212,16 @@ def _read_merged(run: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
         raise DataError(p, f"cannot read as a run's table ({exc.__class__.__name__})") from None
 
 
+def _rebuilt_status(old: str | None, done: int, total: int, holding_lock: bool) -> str:
+    """A run's status once its rows are rebuilt from ``done`` of ``total`` verified parts: complete when all are
+    there; failed stays failed; 'running' stays so unless we hold the lock (then its process is gone: partial)."""
+    if done == total:
+        return "complete"
+    if old == "failed" or (old == "running" and not holding_lock):
+        return old
+    return "partial"
+
+
 def load_run(run: str | Path, echo=None, write: bool = False) -> tuple[pd.DataFrame, pd.DataFrame, str]:
     """(snippets, segmentation, status note) of a RUN folder, verified against its manifests.
 
@@ -252,20 +262,15 @@ def load_run(run: str | Path, echo=None, write: bool = False) -> tuple[pd.DataFr
             snip, seg = read_parts(run / "parts", done)
             echo(f"{run}: {', '.join(stale) or 'the merged tables'} did not match the verified parts: rebuilt "
                  f"from {len(done)} parts")
+            status = _rebuilt_status(doc.get("status"), len(done), len(keys), holding_lock=write)
             if write:
-                status = "partial" if doc.get("status") in ("running", "complete") else doc["status"]
-                status = "complete" if len(done) == len(keys) else status
                 merged = write_merged(run, snip, seg)
                 M.write_run_manifest(run, status=status, units=keys, done=len(done),
                                      config_sha256=doc.get("config_sha256", ""),
                                      inputs_sha256=doc.get("inputs_sha256", ""),
                                      resume_command=doc.get("resume_command", ""), error=doc.get("error"),
                                      files=merged)
-                doc = M.read_run_manifest(run)[0]
-            else:
-                doc = {**doc, "units_done": len(done),
-                       "status": "complete" if len(done) == len(keys) else
-                       ("partial" if doc.get("status") == "complete" else doc.get("status"))}
+            doc = {**doc, "units_done": len(done), "status": status}
             return snip, seg, M.status_line(doc)
     else:
         for name, entry in doc.get("files", {}).items():

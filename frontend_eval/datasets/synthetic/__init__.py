@@ -33,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ...atomic import nearest_existing
 from ...errors import ConfigError
 from ...labels import CITYSCAPES_ID
 from .camera import Exposure, apply_sensor, kitti_intrinsics, scannet_intrinsics, stream
@@ -77,14 +78,6 @@ def estimated_disk_bytes(scene: str, frames: int, height: int, width: int) -> in
     return int(frames * (fixed + per_px * height * width))
 
 
-def nearest_existing_folder(path: str | Path) -> Path:
-    """``path`` itself or its nearest parent folder that exists (where a new OUT would be created)."""
-    p = Path(os.path.abspath(path))
-    while not p.is_dir() and p != p.parent:
-        p = p.parent
-    return p
-
-
 def mount_point(folder: str | Path) -> Path:
     """The mount point of the file system holding the existing ``folder``."""
     p = Path(os.path.realpath(folder))
@@ -113,7 +106,7 @@ def check_frames(scene: str, frames: int, height: int, width: int) -> None:
 def check_disk_space(scene: str, out: str | Path, frames: int, height: int, width: int) -> None:
     """ConfigError when the render would need more disk than is free where OUT is (or would be) created."""
     need = estimated_disk_bytes(scene, frames, height, width)
-    folder = nearest_existing_folder(out)
+    folder = nearest_existing(out)
     free = shutil.disk_usage(folder).free
     if need > free:
         raise ConfigError(f"{out}: would need about {_gb(need)} for {frames} frames at {height}x{width}; "
