@@ -48,7 +48,7 @@ import frontend_eval.cli.main
 
 root = pathlib.Path(frontend_eval.__file__).parent
 assert str(root).startswith(str(site)), f"frontend_eval imported from {root}, not the fresh environment"
-assert (root / "native" / "kernels.c").is_file() and (root / "data" / "eigen_test_files.txt").is_file()
+assert all((root / "native" / f).is_file() for f in ("kernels.c", "kernels.h")) and (root / "data" / "eigen_test_files.txt").is_file()
 assert dist.metadata["License-Expression"] == "GPL-3.0-or-later", dist.metadata["License-Expression"]
 assert any("LICENSE" in str(f) for f in dist.files), "the licence text is not in the wheel"
 from frontend_eval.config import default_config_for, load_config, preset

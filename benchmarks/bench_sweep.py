@@ -23,12 +23,10 @@ from pathlib import Path
 import torch
 
 from frontend_eval.config import load_config
+from frontend_eval.frontend.settings import SETTINGS
 from frontend_eval.runtime import cache_root, keep_freed_memory_for_reuse
-from frontend_eval.sweep.plan import Source
+from frontend_eval.sweep.plan import Source, parse_methods
 from frontend_eval.sweep.sweep import SweepOptions, run_sweep
-
-SETTINGS = ("full", "om_dw", "pu_dw", "om_pu", "none")
-
 
 def street(frames: int) -> Path:
     """The benchmark street (seed 9), rendered once into the cache folder."""
@@ -55,7 +53,7 @@ def main() -> None:
     keep_freed_memory_for_reuse()
     root = street(args.frames)
     src = Source(str(root), "kitti_odometry", load_config("synthetic"), "simulated", label="bench")
-    opts = SweepOptions(SETTINGS, tuple(args.methods.split(",")), workers=args.workers, quiet=args.json)
+    opts = SweepOptions(tuple(SETTINGS.values()), tuple(parse_methods(args.methods)), workers=args.workers, quiet=args.json)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         snip, _, _ = run_sweep([src], opts, Path(tmp) / "run")

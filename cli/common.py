@@ -1,11 +1,15 @@
-"""What every command shares: one-line errors and exit status 2 on bad input."""
+"""What every command shares: one-line errors and exit status 2 on bad input, and the terminal as the place the
+library's log records are printed."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import logging
 import os
 import shlex
 import sys
+from collections.abc import Iterator
 
 import click
 
@@ -14,6 +18,54 @@ from frontend_eval.errors import FrontendEvalError, RunInterrupted, describe
 EXIT_BAD_INPUT = 2
 #: Exit status after SIGINT (128 + 2), as a shell reports a process stopped by Ctrl-C.
 EXIT_INTERRUPTED = 130
+
+
+class TerminalHandler(logging.Handler):
+    """Prints the package's log records on stderr as the commands print their own lines: a record's message as it
+    is, after ``warning: `` for a WARNING or worse (and after ``prefix`` for the others). The stream is click's
+    stderr at the time of each record, so a test's CliRunner captures it."""
+
+    NAME = "frontend-eval terminal"
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.set_name(self.NAME)
+        self.prefix = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            prefix = "warning: " if record.levelno >= logging.WARNING else self.prefix
+            click.echo(prefix + self.format(record), err=True)
+        except Exception:  # noqa: BLE001 - logging's own rule: a failing handler reports, never raises
+            self.handleError(record)
+
+
+def log_to_terminal() -> TerminalHandler:
+    """The one TerminalHandler on the ``frontend_eval`` logger (installed at the first call), at level INFO."""
+    logger = logging.getLogger("frontend_eval")
+    handler = next((h for h in logger.handlers if h.get_name() == TerminalHandler.NAME), None)
+    if handler is None:
+        handler = TerminalHandler()
+        logger.addHandler(handler)
+    handler.setLevel(logging.INFO)
+    handler.prefix = ""
+    if logger.getEffectiveLevel() > logging.INFO:
+        logger.setLevel(logging.INFO)
+    return handler
+
+
+@contextlib.contextmanager
+def terminal_log(level: int = logging.INFO, prefix: str = "") -> Iterator[None]:
+    """While inside: only records at ``level`` or above reach the terminal, and those below WARNING are printed
+    after ``prefix`` (e.g. ``--quiet``'s WARNING around a step whose progress lines it hides)."""
+    handler = log_to_terminal()
+    handler.setLevel(level)
+    handler.prefix = prefix
+    try:
+        yield
+    finally:
+        handler.setLevel(logging.INFO)
+        handler.prefix = ""
 
 
 def fail(message: str) -> None:

@@ -8,6 +8,7 @@ import click
 
 from frontend_eval import __version__
 
+from .common import log_to_terminal
 from .evaluate_cmd import evaluate
 from .info_cmd import info
 from .predict_cmd import predict
@@ -27,6 +28,7 @@ def main() -> None:
     """Dense monocular SLAM front-end with a learned outlier-mask prior (Zhang & Leonard, ICRA 2021):
     readers for KITTI / ScanNet / TUM RGB-D, synthetic sequences, and the paper's evaluation metrics."""
     warnings.showwarning = _show_warning
+    log_to_terminal()
 
 
 main.add_command(info)

@@ -13,35 +13,6 @@ from .common import handle_errors, open_sequences
 PREDICTION_JSON = "prediction.json"
 
 
-def _atomic_save(path: Path, array) -> None:
-    """np.save ``array`` (float32) to ``path`` atomically (a temporary file in the same folder, then a rename)."""
-    import numpy as np
-
-    from frontend_eval.atomic import atomic_write
-
-    atomic_write(path, lambda f: np.save(f, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False))
-
-
-def _frame_files(folder: Path, index: int, probs: bool) -> list[Path]:
-    """The files frame ``index`` gets: _invdepth.npy, _mask.npy (and _probs.npy), in the files:DIR layout."""
-    stem = f"{int(index):06d}"
-    out = [folder / f"{stem}_invdepth.npy", folder / f"{stem}_mask.npy"]
-    return out + [folder / f"{stem}_probs.npy"] if probs else out
-
-
-def _write_frame(folder: Path, index: int, inv, mask, probs) -> None:
-    """Write one frame's arrays atomically (class probabilities first, inverse depth last); drop stale probs."""
-    paths = _frame_files(folder, index, probs is not None)
-    if probs is not None:
-        _atomic_save(paths[2], probs)
-    else:
-        stale = folder / f"{int(index):06d}_probs.npy"
-        if stale.exists():
-            stale.unlink()
-    _atomic_save(paths[1], mask)
-    _atomic_save(paths[0], inv)
-
-
 def _source_of(predictor, params) -> dict:
     """What decides the predictions' content (compared on a resumed run): predictor, networks, parameters."""
     import dataclasses
@@ -100,14 +71,13 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
       frontend-eval predict --data /tmp/s --predictor network:runs/train_depth --out /tmp/pred
       frontend-eval run --data /tmp/s --predictor files:/tmp/pred
     """
-    import dataclasses
-
     from tqdm import tqdm
 
     from frontend_eval import __version__
     from frontend_eval.atomic import atomic_write_text, writable_folder
     from frontend_eval.errors import ConfigError, DataError
-    from frontend_eval.predictors import NetworkPredictorParams, make_predictor
+    from frontend_eval.predictors import make_predictor, predictor_params
+    from frontend_eval.predictors.files import frame_files, write_frame
     from frontend_eval.runtime import resolve_device
 
     dev = resolve_device(device)
@@ -117,18 +87,13 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
         raise ConfigError(f"--semantic applies to a network:CKPT predictor only, not {spec!r}")
     cfg, seqs = open_sequences(root, config_path, kind, sequences)
 
-    if is_network:
-        params = cfg.predictor.network
-        changes = {"device": device}
-        if semantic is not None:
-            changes["semantic"] = semantic
-        if batch_size is not None:
-            changes["batch_size"] = int(batch_size)
-        params = dataclasses.replace(params, **changes)
-        chunk = params.batch_size
-    else:
-        params = {"simulated": cfg.predictor.simulated, "sensor": cfg.predictor.sensor}.get(spec)
-        chunk = int(batch_size or 8)
+    changes = {"device": device}  # --device wins over the config's network device
+    if semantic is not None:
+        changes["semantic"] = semantic
+    if batch_size is not None:
+        changes["batch_size"] = int(batch_size)
+    params = predictor_params(spec, cfg.predictor, network=changes)
+    chunk = params.batch_size if is_network else int(batch_size or 8)
     predictor = make_predictor(spec, None, params=params)
     source = _source_of(predictor, params)
     out = writable_folder(out_dir, "predictions folder")
@@ -153,7 +118,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
                 raise DataError(meta_path, f"holds predictions of another source ({old.get('source')}), not "
                                            f"{src}: pass --overwrite to replace them, or choose another --out")
         todo = [i for i in range(len(seq))
-                if overwrite or not all(p.is_file() for p in _frame_files(folder, i, has_probs))]
+                if overwrite or not all(p.is_file() for p in frame_files(folder, i, has_probs))]
         n_written = len(todo)
         meta = {"frontend_eval_version": __version__, "predictor": predictor.name, "sequence": seq.name,
                 "dataset": str(Path(root).resolve()), "kind": seq.kind,
@@ -173,8 +138,8 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
                     raise DataError(folder, f"predictor {predictor.name} gave class probabilities for some frames "
                                             f"but not others (frame {idx[0]})")
                 for k, i in enumerate(idx):
-                    _write_frame(folder, i, pred.inv_depth[k].numpy(), pred.inlier_prob[k].numpy(),
-                                 None if pred.class_probs is None else pred.class_probs[k].numpy())
+                    write_frame(folder, i, pred.inv_depth[k].numpy(), pred.inlier_prob[k].numpy(),
+                                None if pred.class_probs is None else pred.class_probs[k].numpy())
                 bar.update(len(idx))
         finally:
             bar.close()

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import click
 
-from .common import command_line, handle_errors
+from frontend_eval.evaluation.protocols import Method, Protocol
+from frontend_eval.frontend.settings import SETTINGS
 
-ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
+from .common import command_line, handle_errors, terminal_log
 
 
 @click.command()
@@ -19,7 +21,7 @@ ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
 @click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
               help="Dataset layout (auto-detected when omitted).")
 @click.option("--sequences", default=None, help="Comma-separated sequence names (default: all).")
-@click.option("--settings", default=ALL_SETTINGS, show_default=True, help="Comma-separated ablation settings.")
+@click.option("--settings", default=",".join(SETTINGS), show_default=True, help="Comma-separated ablation settings.")
 @click.option("--methods", default=None,
               help="frontend and/or orb_short, comma-separated [default: frontend,orb_short; frontend for "
                    "--protocol sequence].")
@@ -28,7 +30,7 @@ ALL_SETTINGS = "full,om_dw,pu_dw,om_pu,none"
                    "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module).")
 @click.option("--snippet-length", type=click.IntRange(min=2), default=None,
               help="Frames per snippet (default: the config's; 5 = KITTI protocol, 30 = ScanNet protocol).")
-@click.option("--protocol", type=click.Choice(["snippets", "sequence"]), default="snippets", show_default=True,
+@click.option("--protocol", type=click.Choice(Protocol.values()), default=Protocol.SNIPPETS.value, show_default=True,
               help="snippets: every snippet of every sequence; sequence: each sequence end to end.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes (units of work are shared out; torch threads are split between them).")
@@ -72,9 +74,10 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
     from frontend_eval.sweep.plan import Source, parse_methods, parse_sequences
     from frontend_eval.sweep.sweep import SweepOptions, run_sweep
 
-    setting_names = [s.name for s in parse_settings(settings)]
-    method_names = parse_methods(methods or ("frontend" if protocol == "sequence" else "frontend,orb_short"))
-    if protocol == "sequence" and "orb_short" in method_names:
+    setting_list = parse_settings(settings)
+    protocol = Protocol(protocol)
+    method_list = parse_methods(methods or ("frontend" if protocol == Protocol.SEQUENCE else "frontend,orb_short"))
+    if protocol == Protocol.SEQUENCE and Method.ORB_SHORT in method_list:
         raise ConfigError("orb_short runs on snippets only (it initialises from a snippet's first two frames): "
                           "drop it from --methods for --protocol sequence")
     resolve_device(device)
@@ -85,7 +88,8 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
     if root is None:
         if seq_names:
             raise ConfigError("--sequences needs --data (the embedded default runs its own sequences)")
-        sets = ensure_embedded(echo=None if quiet else (lambda m: click.echo(m, err=True)))
+        with terminal_log(logging.WARNING if quiet else logging.INFO):  # --quiet: not the rendering lines either
+            sets = ensure_embedded()
         sources = [Source(str(sets["street"]), "kitti_odometry", cfg or load_config("synthetic"), predictor_spec,
                           label="street"),
                    Source(str(sets["room"]), "scannet", cfg or load_config("scannet"), predictor_spec, label="room")]
@@ -95,10 +99,9 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
         sources = [Source(str(root), ds.kind, cfg or default_config_for(ds.kind), predictor_spec, seq_names,
                           label=Path(root).resolve().name)]
     keep_freed_memory_for_reuse()
-    opts = SweepOptions(tuple(setting_names), tuple(method_names), protocol, snippet_length, workers, device, quiet)
+    opts = SweepOptions(tuple(setting_list), tuple(method_list), protocol, snippet_length, workers, device, quiet)
     resume_command = command_line(ctx, {"out_dir": out_dir, "resume": True})
-    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume, echo=lambda m: click.echo(m, err=True),
-                                 resume_command=resume_command)
+    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume, resume_command=resume_command)
     click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
     n_failed = int(snip["failed"].sum())
     click.echo(f"{len(snip)} snippet results ({n_failed} failed) in {out_dir} ({n_run} batches run now)", err=True)
@@ -121,12 +124,11 @@ def table(run_dir):
 
     if not Path(run_dir).is_dir():
         raise click.BadParameter(f"{run_dir}: no such folder", param_hint="RUN_DIR")
-    echo = lambda m: click.echo(m, err=True)  # noqa: E731
-    with RunLock(run_dir, echo=echo, purpose="table"):
-        snip, seg, note = load_run(run_dir, echo=echo, write=True)
+    with RunLock(run_dir, purpose="table"):
+        snip, seg, note = load_run(run_dir, write=True)
         write_reports(Path(run_dir), snip, seg, note)
     if note:
-        echo(f"{run_dir}: {note}")
+        click.echo(f"{run_dir}: {note}", err=True)
     click.echo(tables.format_all_markdown(tables.build_tables(snip, seg), note))
 
 
@@ -142,7 +144,8 @@ def compare(run_a, run_b):
 
     runs = []
     for run_dir in (run_a, run_b):
-        snip, _, note = load_run(run_dir, echo=lambda m: click.echo(f"warning: {m}", err=True))
+        with terminal_log(prefix="warning: "):  # what is said about a run compared is a warning here
+            snip, _, note = load_run(run_dir)
         if note:
             click.echo(f"warning: {run_dir}: {note}", err=True)
         runs.append(snip)

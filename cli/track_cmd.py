@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import click
 
 from .common import handle_errors
@@ -40,7 +38,7 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
     from frontend_eval.config import default_config_for, load_config
     from frontend_eval.datasets import open_dataset
     from frontend_eval.frontend.settings import get_setting
-    from frontend_eval.predictors import make_predictor
+    from frontend_eval.predictors import make_predictor, predictor_params
     from frontend_eval.runtime import keep_freed_memory_for_reuse, resolve_device
     from frontend_eval.track_sequence import track_sequence
 
@@ -56,16 +54,12 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
     names = dataset.sequence_names
     if name is None:
         if len(names) != 1:
-            raise click.UsageError(f"{root} holds {len(names)} sequences ({', '.join(names)}): choose one with --sequence")
+            raise click.UsageError(f"{root} holds {len(names)} sequences ({', '.join(names)}): choose one with "
+                                   "--sequence")
         name = names[0]
     seq = dataset.sequence(name)
-    params = None
-    if predictor_spec in ("simulated", "sensor"):
-        params = cfg.predictor.sensor if predictor_spec == "sensor" else cfg.predictor.simulated
-    elif predictor_spec.startswith("network:"):  # the network runs on --device unless the config names one
-        params = cfg.predictor.network
-        params = dataclasses.replace(params, device=params.device or str(dev))
-    predictor = make_predictor(predictor_spec, seq, params=params)
+    # a network runs on --device unless the config names one
+    predictor = make_predictor(predictor_spec, seq, params=predictor_params(predictor_spec, cfg.predictor, str(dev)))
     writable_folder(out_dir)
     click.echo(f"tracking {seq.name} ({len(seq)} frames, {seq.height}x{seq.width}) setting {setting_obj.name} "
                f"({setting_obj.label}), predictor {predictor.name}, device {dev}", err=True)

@@ -12,7 +12,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     mask_eps: 0.001  # the mask is clipped to [eps, 1 - eps] so that alpha0, beta0 > 0, probability
     max_frames: 10  # N: insert a keyframe once this many frames were tracked against the current one, frames
     min_valid_ratio: 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
-  tracking:  # Settings of the direct image alignment (defaults after DSO / LSD-SLAM, see design/references.md).
+  tracking:  # Direct image alignment, eq. (5) (paper §IV "Pose Estimation"; defaults after DSO and LSD-SLAM).
     pyramid_levels: 4  # number of pyramid levels (level 0 = full resolution), -
     iterations: [20, 20, 15, 10]  # max iterations per level, coarse -> fine, one per level, -
     huber_delta: 0.03529411764705882  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
@@ -43,7 +43,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     min_inv_depth: 0.001  # lower clamp of the search range, 1/m
     tau_lambda_px: 1.0  # tau_lambda: assumed one-pixel matching std along the epipolar line, px
     cpu_chunk_pixels: 65536  # on the CPU, search at most this many pixels (batch x image) at a time (cache), px
-  posterior:  # Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernandez).
+  posterior:  # Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernández 2011).
     inv_depth_range: 2.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: 1.0e-12  # floor of the posterior variance, (1/m)^2
     failed_match_penalty: true  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -

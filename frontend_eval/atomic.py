@@ -1,11 +1,13 @@
-"""Atomic file writes: a temporary file in the target's folder, then a rename, so a reader (or a resumed run)
-never sees half a file."""
+"""Atomic writes: a temporary file (or folder) with a unique name in the target's folder, then a rename, so a
+reader (or a resumed run) never sees half a file, and two writers never share a temporary file."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
@@ -42,6 +44,27 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically; -> the path."""
     return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | Path) -> Iterator[Path]:
+    """``with atomic_folder(path) as tmp:`` fill the new folder ``tmp`` (next to ``path``); when the block ends
+    without an error it is renamed onto ``path`` (a folder already there is removed first), else removed. Should
+    another writer's folder land on ``path`` in between, that one is kept and ``tmp`` dropped."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        yield tmp
+        if path.exists():
+            shutil.rmtree(path, ignore_errors=True)
+        try:
+            os.replace(tmp, path)
+        except OSError:
+            if not path.is_dir():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def nearest_existing(path: str | Path) -> Path:

@@ -110,7 +110,8 @@ PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
         {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}},
     ),
     "scannet": (
-        "ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess.",
+        "ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion "
+        "guess.",
         {
             "dataset": {"height": 240, "width": 320},
             "frontend": {"constant_motion": False, "posterior": {"inv_depth_range": 4.0}},

@@ -1,9 +1,11 @@
 """Nested dataclass configurations from YAML: every key must exist (unknown keys are rejected by their dotted name),
-every value is coerced to the field's type, and the fully resolved result can be written back out."""
+every value is coerced to the field's type (a name of a closed set, an enum, is passed on for the dataclass to
+parse and check), and the fully resolved result can be written back out (enums as their names)."""
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import types
 import typing
 from pathlib import Path
@@ -108,13 +110,15 @@ def load_yaml(path: str | Path) -> dict:
 
 
 def to_dict(obj) -> dict:
-    """A dataclass as plain YAML-friendly data (tuples become lists)."""
+    """A dataclass as plain YAML-friendly data (tuples become lists, enums their values)."""
 
     def conv(v):
         if dataclasses.is_dataclass(v):
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         if isinstance(v, tuple):
             return [conv(x) for x in v]
+        if isinstance(v, enum.Enum):
+            return v.value
         return v
 
     return conv(obj)
@@ -163,7 +167,8 @@ def annotated_yaml(obj, indent: int = 0) -> str:
             lines.append(f"{pad}{f.name}:" + (f"  # {doc}" if doc else ""))
             lines.append(annotated_yaml(v, indent + 1))
             continue
-        text = yaml.safe_dump(list(v) if isinstance(v, tuple) else v, default_flow_style=True, width=1000).strip()
+        plain = list(v) if isinstance(v, tuple) else v.value if isinstance(v, enum.Enum) else v
+        text = yaml.safe_dump(plain, default_flow_style=True, width=1000).strip()
         if text.endswith("\n..."):
             text = text[:-4].strip()
         text = text.removesuffix("...").strip()

@@ -1,13 +1,15 @@
-"""Batched camera geometry for the front-end: SE(3)/SO(3) exp/log, (back-)projection (paper eq. 3-4),
+"""Batched camera geometry for the front-end: SE(3)/SO(3) exp/log, (back-)projection (paper eq. 3),
 bilinear sampling, image gradients and pyramids.
 
-Conventions: batch-first torch tensors, any float dtype, any device (outputs follow the inputs).
+Conventions: batch-first torch tensors, any float dtype, any device (outputs follow the inputs); hat, so3_exp and
+se3_exp also take numpy arrays (the alignment's host-side solver state is float64 numpy), with the same formulas.
 Pixel coordinates are (u, v) = (column, row) with pixel centres at integer coordinates.
 Twists are xi = (v, w): translation part first, rotation part last.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -46,17 +48,36 @@ def _check_mat(x: torch.Tensor, n: int, name: str) -> None:
         raise ValueError(f"{name}: expected shape (..., {n}, {n}), got {tuple(x.shape)}")
 
 
-def _small_angle_threshold(dtype: torch.dtype) -> float:
+def _small_angle_threshold(dtype) -> float:
     """Angle below which the Taylor series (to theta^6) is more accurate than the closed forms."""
-    return 0.1 if dtype == torch.float64 else 0.5
+    return 0.1 if dtype in (torch.float64, np.float64) else 0.5
 
 
-def hat(w: torch.Tensor) -> torch.Tensor:
-    """Skew-symmetric matrix [w]x with [w]x y = w x y: (...,3) -> (...,3,3)."""
+def _xp(x):
+    """The array module of x: numpy for a numpy array, else torch (both spell these functions alike)."""
+    return np if isinstance(x, np.ndarray) else torch
+
+
+def _eye3(x):
+    """The 3x3 identity in x's dtype (and device), broadcastable against (...,3,3)."""
+    if isinstance(x, np.ndarray):
+        return np.eye(3, dtype=x.dtype)
+    return torch.eye(3, dtype=x.dtype, device=x.device)
+
+
+def _zeros(x, shape: tuple):
+    """Zeros of ``shape`` in x's dtype (and device)."""
+    if isinstance(x, np.ndarray):
+        return np.zeros(shape, dtype=x.dtype)
+    return torch.zeros(shape, dtype=x.dtype, device=x.device)
+
+
+def hat(w):
+    """Skew-symmetric matrix [w]x with [w]x y = w x y: (...,3) -> (...,3,3), tensor or numpy array."""
     _check_last(w, 3, "hat")
-    x, y, z = w.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*w.shape[:-1], 3, 3)
+    x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    o = _xp(w).zeros_like(x)
+    return _xp(w).stack([o, -z, y, z, o, -x, -y, x, o], -1).reshape(*w.shape[:-1], 3, 3)
 
 
 def vee(W: torch.Tensor) -> torch.Tensor:
@@ -67,30 +88,30 @@ def vee(W: torch.Tensor) -> torch.Tensor:
     )
 
 
-def _rodrigues_coeffs(theta2: torch.Tensor):
+def _rodrigues_coeffs(theta2):
     """A = sin(t)/t, B = (1-cos t)/t^2, C = (t - sin t)/t^3 from t^2, Taylor near 0: (...) -> 3 x (...)."""
+    xp = _xp(theta2)
     thr = _small_angle_threshold(theta2.dtype)
     small = theta2 < thr * thr
-    t2s = torch.where(small, theta2, torch.zeros_like(theta2))
+    t2s = xp.where(small, theta2, xp.zeros_like(theta2))
     A_s = 1 - t2s / 6 * (1 - t2s / 20 * (1 - t2s / 42))
     B_s = 0.5 - t2s / 24 * (1 - t2s / 30 * (1 - t2s / 56))
     C_s = 1.0 / 6 - t2s / 120 * (1 - t2s / 42 * (1 - t2s / 72))
-    t2l = torch.where(small, torch.ones_like(theta2), theta2)
-    t = torch.sqrt(t2l)
-    s, c = torch.sin(t), torch.cos(t)
+    t2l = xp.where(small, xp.ones_like(theta2), theta2)
+    t = xp.sqrt(t2l)
+    s, c = xp.sin(t), xp.cos(t)
     A_l = s / t
     B_l = (1 - c) / t2l
     C_l = (t - s) / (t2l * t)
-    return torch.where(small, A_s, A_l), torch.where(small, B_s, B_l), torch.where(small, C_s, C_l)
+    return xp.where(small, A_s, A_l), xp.where(small, B_s, B_l), xp.where(small, C_s, C_l)
 
 
-def so3_exp(w: torch.Tensor) -> torch.Tensor:
-    """Rodrigues R = I + A [w]x + B [w]x^2 (stable near 0): (...,3) -> (...,3,3)."""
+def so3_exp(w):
+    """Rodrigues R = I + A [w]x + B [w]x^2 (stable near 0): (...,3) -> (...,3,3), tensor or numpy array."""
     _check_last(w, 3, "so3_exp")
     A, B, _ = _rodrigues_coeffs((w * w).sum(-1))
     W = hat(w)
-    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand_as(W)
-    return eye + A[..., None, None] * W + B[..., None, None] * (W @ W)
+    return _eye3(w) + A[..., None, None] * W + B[..., None, None] * (W @ W)
 
 
 def so3_log(R: torch.Tensor) -> torch.Tensor:
@@ -119,18 +140,19 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     return torch.where(near_pi[..., None], w_pi, w_gen)
 
 
-def se3_exp(xi: torch.Tensor) -> torch.Tensor:
-    """SE(3) exponential [[R, V v], [0, 1]], V = I + B[w]x + C[w]x^2, xi = (v, w): (...,6) -> (...,4,4)."""
+def se3_exp(xi):
+    """SE(3) exponential [[R, V v], [0, 1]], V = I + B[w]x + C[w]x^2, xi = (v, w): (...,6) -> (...,4,4), tensor or
+    numpy array (the alignment's solver composes its increments with it, T <- exp(xi) T)."""
     _check_last(xi, 6, "se3_exp")
     v, w = xi[..., :3], xi[..., 3:]
     A, B, C = _rodrigues_coeffs((w * w).sum(-1))
     W = hat(w)
     W2 = W @ W
-    eye = torch.eye(3, dtype=xi.dtype, device=xi.device).expand_as(W)
+    eye = _eye3(xi)
     R = eye + A[..., None, None] * W + B[..., None, None] * W2
     V = eye + B[..., None, None] * W + C[..., None, None] * W2
     t = (V @ v[..., None])[..., 0]
-    T = torch.zeros(*xi.shape[:-1], 4, 4, dtype=xi.dtype, device=xi.device)
+    T = _zeros(xi, (*xi.shape[:-1], 4, 4))
     T[..., :3, :3] = R
     T[..., :3, 3] = t
     T[..., 3, 3] = 1
@@ -228,7 +250,7 @@ def _pixel_rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:
 
 
 def backproject_planar(inv_depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Eq. (4) inner part X = K^-1 [u, v, 1]^T / rho, planar layout: inv_depth (B,H,W), K (B,3,3) -> (B,3,H,W)."""
+    """Eq. (3) inner part X = K^-1 [u, v, 1]^T / rho, planar layout: inv_depth (B,H,W), K (B,3,3) -> (B,3,H,W)."""
     if inv_depth.dim() != 3:
         raise ValueError(f"backproject: inv_depth must be (B,H,W), got {tuple(inv_depth.shape)}")
     _check_mat(K, 3, "backproject")
@@ -237,12 +259,12 @@ def backproject_planar(inv_depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor
 
 
 def backproject(inv_depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Eq. (4) inner part X = K^-1 [u, v, 1]^T / rho: inv_depth (B,H,W), K (B,3,3) -> (B,H,W,3)."""
+    """Eq. (3) inner part X = K^-1 [u, v, 1]^T / rho: inv_depth (B,H,W), K (B,3,3) -> (B,H,W,3)."""
     return backproject_planar(inv_depth, K).permute(0, 2, 3, 1)
 
 
 def projected_rays(T: torch.Tensor, K: torch.Tensor, H: int, W: int, M: torch.Tensor | None = None):
-    """The warp of eq. (3)-(4) as a line in inverse depth: for keyframe pixel p at inverse depth rho,
+    """The warp of eqs. (2)-(3) as a line in inverse depth: for keyframe pixel p at inverse depth rho,
     M K (R K^-1 p~ / rho + t) ∝ q(rho) = P + rho kt with P = M K R K^-1 p~, kt = M K t, and the depth in the current
     camera is z = q_z / rho (M a 3x3 map applied after K, identity if None): T (B,4,4), K (B,3,3)
     -> (P (B,3,H,W), kt (B,3,1,1))."""
@@ -264,7 +286,7 @@ def transform_points(T: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
 
 
 def project(X: torch.Tensor, K: torch.Tensor):
-    """Eq. (4) d' [u', v', 1]^T = K X: X (B,...,3), K (B,3,3) -> (uv (B,...,2), z (B,...)); z ~ 0 gives huge uv."""
+    """Eq. (3) d' [u', v', 1]^T = K X: X (B,...,3), K (B,3,3) -> (uv (B,...,2), z (B,...)); z ~ 0 gives huge uv."""
     _check_last(X, 3, "project")
     _check_mat(K, 3, "project")
     B = X.shape[0]

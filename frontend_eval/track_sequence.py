@@ -19,11 +19,13 @@ import numpy as np
 import pandas as pd
 import torch
 
+from .atomic import atomic_write
 from .config import Config
 from .datasets.base import Sequence
 from .errors import ConfigError
 from .evaluation.ate import se3_ate, sim3_ate
-from .frontend.pipeline import KeyframeMap, SnippetResult, run_snippets
+from .frontend.keyframes import KeyframeMap
+from .frontend.pipeline import SnippetResult, run_snippets
 from .frontend.settings import Setting
 from .predictors.base import Predictor
 from .reporting.pointcloud import (
@@ -65,9 +67,7 @@ def _write_keyframe(folder: Path, kf: KeyframeMap, T_w_c0: np.ndarray, K: np.nda
     if kf.raw_labels is not None:
         arrays["raw_labels"] = kf.raw_labels
         arrays["fused_labels"] = kf.fused_labels
-    tmp = folder / f"{kf.index:06d}.tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(folder / f"{kf.index:06d}.npz")
+    atomic_write(folder / f"{kf.index:06d}.npz", lambda f: np.savez_compressed(f, **arrays))
 
 
 def track_sequence(sequence: Sequence, setting: Setting, predictor: Predictor, cfg: Config, out_dir: str | Path,

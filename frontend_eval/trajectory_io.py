@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write, atomic_write_text
 from .datasets.base import check_rotations, data_lines, parse_float_row, pose_from_3x4_row
 from .errors import DataError
 
@@ -131,24 +132,18 @@ def read_trajectory(path: str | Path, fmt: str) -> tuple[np.ndarray | None, np.n
 
 def write_kitti_poses(path: str | Path, poses: np.ndarray) -> None:
     """Write (N, 4, 4) camera-to-world poses as KITTI rows (12 numbers, %.9e), atomically."""
-    path = Path(path)
     rows = np.asarray(poses)[:, :3, :4].reshape(len(poses), 12)
-    tmp = path.with_name(path.name + ".tmp")
-    np.savetxt(tmp, rows, fmt="%.9e")
-    tmp.replace(path)
+    atomic_write(path, lambda f: np.savetxt(f, rows, fmt="%.9e"))
 
 
 def write_tum_trajectory(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> None:
     """Write a TUM trajectory (t tx ty tz qx qy qz qw), readable by evo, atomically."""
-    path = Path(path)
     lines = []
     for t, T in zip(np.asarray(timestamps, dtype=np.float64), poses):
         w, x, y, z = matrix_to_quat_wxyz(T[:3, :3])
         p = T[:3, 3]
         lines.append(f"{t:.6f} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {x:.9f} {y:.9f} {z:.9f} {w:.9f}")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def associate(t_first: np.ndarray, t_second: np.ndarray, max_difference: float = 0.02, offset: float = 0.0) -> list[tuple[int, int]]:

@@ -1,14 +1,50 @@
-"""Range checks of configuration values: a ValueError naming the field and the allowed range (the config loader
-turns it into a ConfigError naming the section and file)."""
+"""Checks of configuration values: ranges of numbers and closed sets of names (``Choice``), each failing with a
+ValueError naming the field and what it allows (the config loader turns it into a ConfigError naming the section
+and file)."""
 
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
+from enum import Enum
 
-import numpy as np
+__all__ = ["Choice", "check_number", "unique_names"]
 
-__all__ = ["check_number", "unique_names"]
+
+class Choice(str, Enum):
+    """A closed set of names. A member is a string, its value: it compares, hashes, prints and serialises as that
+    plain string (``Method.FRONTEND == "frontend"``, ``f"{Method.FRONTEND}"`` is ``frontend``), so YAML, CSV and
+    command-line values keep working unchanged."""
+
+    __hash__ = str.__hash__  # Enum hashes the member's Python name; equal strings must hash equal
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+    @classmethod
+    def values(cls) -> tuple[str, ...]:
+        """The names, in definition order."""
+        return tuple(m.value for m in cls)
+
+    @classmethod
+    def allowed(cls) -> str:
+        """The names in words: "'a' or 'b'", "'a', 'b' or 'c'"."""
+        names = [repr(m.value) for m in cls]
+        return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
+
+    @classmethod
+    def parse(cls, value, name: str):
+        """The member called ``value`` (a member passes through); ValueError naming ``name`` and the allowed names."""
+        if isinstance(value, cls):
+            return value
+        try:
+            return cls(value)
+        except ValueError:
+            raise ValueError(f"{name} must be {cls.allowed()}, got {value!r}") from None
 
 
 def unique_names(names: list[str], what: str, spec: str) -> list[str]:
@@ -40,11 +76,12 @@ def check_number(name: str, value, *, gt=None, ge=None, lt=None, le=None, intege
     not ``finite``) within the given bounds."""
     rule = _bounds_text(gt, ge, lt, le)
     what = "an integer" if integer else ("a finite number" if finite else "a number")
-    numeric = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.integer, np.floating))
-    ok = numeric and not isinstance(value, (bool, np.bool_))
+    numeric = isinstance(value, numbers.Integral if integer else numbers.Real)  # numpy's scalars included
+    ok = numeric and not isinstance(value, bool)  # numpy's bool is no number
     if ok:
         v = float(value)
         ok = not math.isnan(v) and (math.isfinite(v) or not finite)
-        ok = ok and (gt is None or v > gt) and (ge is None or v >= ge) and (lt is None or v < lt) and (le is None or v <= le)
+        ok = ok and (gt is None or v > gt) and (ge is None or v >= ge)
+        ok = ok and (lt is None or v < lt) and (le is None or v <= le)
     if not ok:
         raise ValueError(f"{name} must be {rule} ({what}), got {value!r}")

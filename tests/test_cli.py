@@ -172,3 +172,30 @@ def test_console_script_reports_bad_folder_with_exit_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "frontend_eval.cli.main", "info", str(tmp_path)], capture_output=True, text=True)
     assert proc.returncode == 2
     assert str(tmp_path) in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_library_log_lines_are_printed_on_the_terminal_as_the_commands_print(capsys):
+    """The CLI's one handler on the ``frontend_eval`` logger: an INFO line as it is, a WARNING after 'warning: ',
+    on the stderr of the moment; a raised level hides INFO, a prefix goes before INFO; nothing from other loggers."""
+    import logging
+
+    from frontend_eval.cli.common import log_to_terminal, terminal_log
+
+    log_to_terminal()
+    log_to_terminal()
+    package = logging.getLogger("frontend_eval")
+    assert sum(h.get_name() == "frontend-eval terminal" for h in package.handlers) == 1
+    log = logging.getLogger("frontend_eval.sweep.store")
+    log.info("%s: rebuilt from %s parts", "/r", 4)
+    log.warning("/r: could not write the partial tables")
+    log.debug("not shown")
+    with terminal_log(logging.WARNING):
+        log.info("rendering ... (once)")
+        log.warning("still shown")
+    with terminal_log(prefix="warning: "):
+        log.info("/r: a note on a compared run")
+    log.info("back to plain")
+    logging.getLogger("elsewhere").warning("not the package's")
+    assert capsys.readouterr().err.splitlines() == [
+        "/r: rebuilt from 4 parts", "warning: /r: could not write the partial tables", "warning: still shown",
+        "warning: /r: a note on a compared run", "back to plain"]

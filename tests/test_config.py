@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
 import pytest
+import yaml
 
 from frontend_eval.config import (
     CONFIG_DIR,
@@ -14,7 +16,9 @@ from frontend_eval.config import (
     preset,
     preset_yaml,
 )
+from frontend_eval.configio import annotated_yaml, dump_yaml, from_dict
 from frontend_eval.errors import ConfigError
+from frontend_eval.validation import Choice
 
 
 @pytest.mark.parametrize("name", list(PRESET_OVERRIDES))
@@ -72,3 +76,35 @@ def test_malformed_yaml_names_file_and_line(tmp_path):
     bad.write_text("frontend:\n  keyframe: [1, 2\n")
     with pytest.raises(ConfigError, match=r"broken\.yaml:\d+: not valid YAML"):
         load_config(bad)
+
+
+
+
+class Colour(Choice):
+    RED = "red"
+    DARK_BLUE = "dark_blue"
+
+
+@dataclass(frozen=True)
+class Paint:
+    colour: Colour = Colour.RED  # the colour, -
+    spare: Colour | None = None  # a second one, -
+
+    def __post_init__(self):
+        object.__setattr__(self, "colour", Colour.parse(self.colour, "colour"))
+        if self.spare is not None:
+            object.__setattr__(self, "spare", Colour.parse(self.spare, "spare"))
+
+
+def test_a_closed_set_is_read_by_name_and_written_back_as_it():
+    """A Choice field takes its name from YAML (a ConfigError naming the file, section, key and every allowed name
+    otherwise), is the plain string everywhere, and goes back out as that string."""
+    p = from_dict(Paint, {"colour": "dark_blue", "spare": "red"})
+    assert p.colour is Colour.DARK_BLUE and p.spare is Colour.RED
+    assert p.colour == "dark_blue" and f"{p.colour}" == "dark_blue" and {"dark_blue": 1}[p.colour] == 1
+    assert yaml.safe_load(dump_yaml(p)) == {"colour": "dark_blue", "spare": "red"}
+    assert "colour: dark_blue  # the colour, -" in annotated_yaml(p)
+    with pytest.raises(ConfigError, match=r"^paint\.yaml: paint: colour must be 'red' or 'dark_blue', got 'green'$"):
+        from_dict(Paint, {"colour": "green"}, source="paint.yaml", prefix="paint.")
+    with pytest.raises(ConfigError, match=r"^x: frontend: invalid_prediction must be 'error' or 'mask', got 'drop'$"):
+        config_from_dict({"frontend": {"invalid_prediction": "drop"}}, source="x")

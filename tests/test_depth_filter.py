@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from frontend_eval import native
+from frontend_eval.frontend.backend import Backend
 from frontend_eval.frontend.depth_filter import (
     search_range,
     tau2_one_pixel,
@@ -19,7 +21,7 @@ from frontend_eval.frontend.keyframe_prior import DepthState, keyframe_prior
 
 # ---------------------------------------------------------------- independent references (written from the formulas)
 def scalar_update(mu, sigma2, a, b, x, tau2, z_range):
-    """references.md's SVO update, literally, in Python floats."""
+    """The Vogiatzis & Hernández 2011 update as SVO writes it (Forster et al. 2014), literally, in Python floats."""
     s2 = 1.0 / (1.0 / sigma2 + 1.0 / tau2)
     m = s2 * (mu / sigma2 + x / tau2)
     var = sigma2 + tau2
@@ -249,3 +251,26 @@ def test_tau2_clamped_range_and_no_parallax():
     state = DepthState(mu, sigma**2, torch.full_like(mu, 10.0), torch.full_like(mu, 10.0))
     out = update_posterior(state, mu + 0.05, tau2_0, torch.ones_like(mu, dtype=torch.bool), 2.0)
     assert (out.mu - mu).abs().max() < 1e-6
+
+
+def test_backend_argument_selects_the_path():
+    """backend= decides the path of update_posterior and tau2_one_pixel: a torch backend gives what the run with the
+    kernels switched off gives (float32 CPU inputs, which the kernels would take)."""
+    gen = torch.Generator().manual_seed(5)
+    shape = (2, 12, 16)
+    mu = 0.2 + torch.rand(shape, generator=gen)
+    sigma = 0.05 * mu
+    T = _translation([0.2, 0.05, -0.1], 2, torch.float32)
+    K = _K(200.0, 190.0, 8, 6, 2, torch.float32)
+    state = DepthState(mu, sigma**2, torch.full_like(mu, 8.0), torch.full_like(mu, 4.0))
+    x = mu * (1 + 0.03 * torch.randn(shape, generator=gen))
+    has = torch.rand(shape, generator=gen) > 0.3
+    torch_backend = Backend("torch", "chosen by the test")
+    tau2 = tau2_one_pixel(mu, sigma, T, K, backend=torch_backend)
+    out = update_posterior(state, x, tau2, has, 2.0, backend=torch_backend)
+    with native.disabled():
+        tau2_ref = tau2_one_pixel(mu, sigma, T, K)
+        ref = update_posterior(state, x, tau2_ref, has, 2.0)
+    assert torch.equal(tau2, tau2_ref)
+    for name in ("mu", "sigma2", "alpha", "beta"):
+        assert torch.equal(getattr(out, name), getattr(ref, name)), name

@@ -8,11 +8,14 @@ import numpy as np
 import pytest
 import torch
 
+from frontend_eval import native
+from frontend_eval.frontend.backend import Backend
 from frontend_eval.frontend.depth_filter import search_range
 from frontend_eval.frontend.depth_search import (
     candidate_inv_depths,
     discrete_depth_search,
 )
+from frontend_eval.frontend.params import DepthSearchParams, PatchDepth
 
 H, W = 60, 80
 FX = FY = 120.0
@@ -151,7 +154,7 @@ def test_search_finds_true_inverse_depth(plane_key, motion_key):
 
 @pytest.mark.parametrize("patch_depth", ["per_pixel", "centre"])
 def test_search_modes_and_paper_ncc_with_affine_light(patch_depth):
-    """Both patch readings, eq. 8's un-centred NCC with I'_kf = a·I_kf + b, on a brightness-changed frame."""
+    """Both patch readings, eq. (6)'s un-centred NCC with I'_kf = a·I_kf + b, on a brightness-changed frame."""
     for zero_mean, thr in ((True, 0.5), (False, 0.95)):
         res, rho, mu, sigma, step, inside, textured, _, _ = _evaluate(
             "slanted", "sideways_0.6m", patch_depth=patch_depth, zero_mean=zero_mean, ncc_threshold=thr,
@@ -222,7 +225,7 @@ def test_candidate_grid_shape_and_ends():
 
 def test_bad_inputs_raise():
     x = torch.ones(1, 5, 5)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="patch_depth must be 'per_pixel' or 'centre', got 'bogus'"):
         discrete_depth_search(x, x, x, x, torch.eye(4)[None], _K().float()[None], patch_depth="bogus")
     with pytest.raises(ValueError):
         discrete_depth_search(x, x, torch.ones(1, 4, 5), x, torch.eye(4)[None], _K().float()[None])
@@ -260,4 +263,25 @@ def test_fast_search_equals_reference(motion_key, zero_mean):
     # the batch in cache-sized pieces (one element at a time) gives the same numbers
     pieces = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, cpu_chunk_pixels=H * W, **kw)
     for x, y in zip(pieces, fast):
+        assert torch.equal(torch.nan_to_num(x, nan=-7.0), torch.nan_to_num(y, nan=-7.0))
+
+
+def test_patch_depth_is_a_closed_set_of_strings():
+    assert DepthSearchParams(patch_depth="centre").patch_depth is PatchDepth.CENTRE
+    assert DepthSearchParams().patch_depth == "per_pixel" and f"{DepthSearchParams().patch_depth}" == "per_pixel"
+    with pytest.raises(ValueError, match="patch_depth must be 'per_pixel' or 'centre', got 'edge'"):
+        DepthSearchParams(patch_depth="edge")
+
+
+def test_backend_argument_selects_the_path():
+    """backend= decides the path: a torch backend on float32 CPU inputs (which the kernels would take) gives what
+    the run with the kernels switched off gives."""
+    I_kf, I_f, rho, T, K = _scene(PLANES["slanted"](), *MOTIONS["sideways_0.6m"], (1.1, -0.05))
+    mu, sigma = rho * 1.02, 0.1 * rho
+    kw = dict(a=1.1, b=-0.05, n_samples=8)
+    via_arg = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, backend=Backend("torch", "chosen by the test"), **kw)
+    with native.disabled():
+        ref = discrete_depth_search(I_kf, I_f, mu, sigma, T, K, **kw)
+    assert via_arg.has_measurement.sum() > 100
+    for x, y in zip(via_arg, ref):
         assert torch.equal(torch.nan_to_num(x, nan=-7.0), torch.nan_to_num(y, nan=-7.0))

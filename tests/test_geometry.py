@@ -195,3 +195,40 @@ def test_pixel_rays_against_inverse_intrinsics():
             for b in range(len(Ks)):
                 ref = (np.linalg.inv(Ks[b].numpy()) @ pix).reshape(3, H, W)
                 assert np.allclose(rays[b].numpy(), ref, atol=1e-12)
+
+
+def _rodrigues_by_hand(xi: np.ndarray) -> np.ndarray:
+    """exp of xi = (v, w) from the closed forms, θ = |w|, k = w/θ, K = [k]x written out: R = I + sin θ K + (1 − cos θ)
+    K², t = (I + (1 − cos θ)/θ K + (θ − sin θ)/θ K²) v: (6,) -> (4,4)."""
+    v, w = xi[:3], xi[3:]
+    th = np.linalg.norm(w)
+    k = w / th
+    Km = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + np.sin(th) * Km + (1 - np.cos(th)) * Km @ Km
+    T[:3, 3] = (np.eye(3) + (1 - np.cos(th)) / th * Km + (th - np.sin(th)) / th * Km @ Km) @ v
+    return T
+
+
+@pytest.mark.parametrize("angle", [0.05, 0.4, 1.0, 2.5, 3.1])
+def test_se3_exp_matches_rodrigues_for_tensors_and_numpy(angle):
+    """se3_exp of a torch tensor and of a numpy array (the alignment solver's host state) against the closed form."""
+    rng = np.random.default_rng(int(angle * 100))
+    xi = np.concatenate([rng.normal(size=(16, 3)), _axis_angle(rng.normal(size=3), angle)[None].repeat(16, 0)], 1)
+    xi[:, 3:] *= rng.choice([-1.0, 1.0], size=(16, 1))
+    ref = np.stack([_rodrigues_by_hand(x) for x in xi])
+    T_np = G.se3_exp(xi)
+    assert isinstance(T_np, np.ndarray) and T_np.dtype == np.float64
+    np.testing.assert_allclose(T_np, ref, atol=1e-12)
+    np.testing.assert_allclose(G.se3_exp(torch.from_numpy(xi)).numpy(), ref, atol=1e-12)
+    np.testing.assert_allclose(G.so3_exp(xi[:, 3:]), ref[:, :3, :3], atol=1e-12)
+
+
+def test_se3_exp_numpy_equals_torch_near_zero():
+    """The same formulas for both kinds of input, in the Taylor branch too; exp(0) is exactly the identity."""
+    rng = np.random.default_rng(4)
+    xi = rng.normal(size=(32, 6)) * np.array([0.1] * 3 + [1e-4] * 3)
+    xi[:4] = 0.0
+    T_np = G.se3_exp(xi)
+    np.testing.assert_allclose(T_np, G.se3_exp(torch.from_numpy(xi)).numpy(), rtol=0, atol=1e-16)
+    np.testing.assert_array_equal(T_np[:4], np.broadcast_to(np.eye(4), (4, 4, 4)))

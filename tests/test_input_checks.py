@@ -459,3 +459,29 @@ def test_run_prints_a_warning_for_a_repeated_setting(tmp_path):
     lines = error_lines(res)
     assert any(ln.startswith("warning: ") and "'full'" in ln and "2 times" in ln for ln in lines), res.output
     assert res.exit_code == 2 and "nowhere" in lines[-1]  # then the missing folder stops it, as before
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# 6. closed sets of names
+
+
+def test_parse_methods_gives_members_and_names_an_unknown_one():
+    from frontend_eval.evaluation.protocols import Method
+    from frontend_eval.sweep.plan import parse_methods
+
+    assert parse_methods(" orb_short,frontend ") == [Method.ORB_SHORT, Method.FRONTEND] == ["orb_short", "frontend"]
+    with pytest.raises(ConfigError, match=r"^unknown method 'orbslam' \(valid: frontend, orb_short\)$"):
+        parse_methods("frontend,orbslam")
+    with pytest.raises(ConfigError, match=r"^no method given \(valid: frontend, orb_short\)$"):
+        parse_methods(" , ")
+
+
+def test_a_closed_set_names_the_field_and_every_allowed_value():
+    from frontend_eval.evaluation.protocols import Scoring
+    from frontend_eval.predictors import InvalidPrediction
+
+    assert InvalidPrediction.parse("mask", "invalid_prediction") is InvalidPrediction.MASK
+    with pytest.raises(ValueError, match=r"^invalid_prediction must be 'error' or 'mask', got 'drop'$"):
+        InvalidPrediction.parse("drop", "invalid_prediction")
+    with pytest.raises(ValueError, match=r"^p must be 'kitti_snippets', 'scannet_snippets' or 'sequence', got 5$"):
+        Scoring.parse(5, "p")

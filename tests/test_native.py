@@ -1,17 +1,23 @@
-"""The fused C kernels (frontend_eval.native) against the torch code they replace on the CPU.
+"""The fused C kernels (frontend_eval.native) against the torch code they replace on the CPU, and their build.
 
 Each kernel is compared with the eager torch path of the same function, run with ``native.disabled()``, on a
 real synthetic street pair (moving cars, simulated predictions, a perturbed pose): the torch path is the
 reference (it is also what runs on GPUs). Float32 arithmetic in a different order gives differences of order
 1e-6 relative; the tolerances below are a few times that.
+
+The build (native/build.py) is checked in fresh cache folders, in subprocesses: the header is the one interface
+(a definition that disagrees with it does not compile), every missing piece of the toolchain falls back to the
+torch path with its reason in status(), and the cache keeps builds per host/CPU and configuration.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
+import re
 import subprocess
 import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,13 +26,18 @@ import torch
 from frontend_eval import geometry as G
 from frontend_eval import native
 from frontend_eval.datasets import open_dataset
+from frontend_eval.frontend import photometric as PH
+from frontend_eval.frontend import pyramid as PY
 from frontend_eval.frontend import tracking as TR
 from frontend_eval.frontend.depth_filter import tau2_one_pixel
 from frontend_eval.frontend.depth_search import discrete_depth_search, discrete_depth_search_reference
+from frontend_eval.frontend.params import TrackingParams
+from frontend_eval.native import build
 from frontend_eval.predictors import make_predictor
 
 synthetic = pytest.importorskip("frontend_eval.datasets.synthetic")
-pytestmark = pytest.mark.skipif(not native.available(), reason=f"native kernels: {native.status()}")
+needs_kernels = pytest.mark.skipif(not native.available(), reason=f"native kernels: {native.status()}")
+NATIVE_DIR = Path(build.__file__).parent
 
 
 @pytest.fixture(scope="module")
@@ -58,11 +69,23 @@ def _perturbed(T: torch.Tensor) -> np.ndarray:
     return (G.se3_exp(xi[None]) @ T.double()).numpy()
 
 
+def _run(code: str, tmp_path: Path, **env) -> list[str]:
+    """Run ``code`` in a fresh interpreter with its own kernel cache (tmp_path/cache): -> its stdout lines."""
+    full = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path / "cache"), **env}
+    for k in [k for k, v in full.items() if v is None]:
+        del full[k]
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=full,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip().splitlines()
+
+
+@needs_kernels
 def test_level_data_matches_torch(pair):
     I_f, I_kf, mu, Wm, K, _ = pair
-    nat = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)
+    nat = PY.build_levels(I_f, I_kf, mu, K, Wm, 4)
     with native.disabled():
-        ref = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)
+        ref = PY.build_levels(I_f, I_kf, mu, K, Wm, 4)
     for a, b in zip(nat, ref):
         assert torch.equal(a.depth_ok, b.depth_ok)
         torch.testing.assert_close(a.W, b.W, rtol=1e-6, atol=1e-7)
@@ -72,34 +95,44 @@ def test_level_data_matches_torch(pair):
         assert torch.equal(a.cam, b.cam)
 
 
+@needs_kernels
 @pytest.mark.parametrize("level", [0, 1, 3])
 def test_track_level_matches_torch(pair, level):
-    """|V|, Σ W huber(r), Σ W|r| and the normal equations H, g of one level against _residuals/_normal_equations."""
+    """fe_track_level's sums (|V|, Σ W huber(r), Σ W|r| and Σ W/max(|r|,δ) j jᵀ, as kernels.h documents them)
+    against the torch warp, residual sums, abs error and IRLS normal equations of one level."""
     I_f, I_kf, mu, Wm, K, T = pair
-    params = TR.TrackingParams()
+    params = TrackingParams()
+    delta, w = params.huber_delta, params.w_affine
     with native.disabled():
-        lv = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)[level]
+        lv = PY.build_levels(I_f, I_kf, mu, K, Wm, 4)[level]
     T_np, ab = _perturbed(T), np.array([[1.05, 0.02], [0.97, -0.01]])
-    w = TR._residuals(lv, torch.from_numpy(T_np).float(), torch.from_numpy(ab).float(), params.min_z)
-    sums = TR._sums(w, lv.W, params)
-    H_ref, g_ref = TR._normal_equations(lv, w, sums[:, 0], ab, params)
-    abs_ref = TR._abs_error(w, lv.W).double().numpy()
+    wp = PH.warp_residuals(lv, torch.from_numpy(T_np).float(), torch.from_numpy(ab).float(), params.min_z)
+    sums = PH.residual_sums(wp, lv.W, delta)
+    H_ref, g_ref = PH.normal_equations(lv, wp, sums[:, 0], ab, delta, w)
+    abs_ref = PH.abs_error(wp, lv.W).double().numpy()
 
-    st = TR._NativeEval.residuals(lv, T_np, ab, params)
-    sums_n = TR._NativeEval.sums(lv, st, params)
-    H_n, g_n = TR._NativeEval.normal(lv, st, sums_n[:, 0], ab, params)
-    assert sums_n[:, 0].min() > 100
-    np.testing.assert_array_equal(sums_n[:, 0], sums[:, 0])  # the same pixels are in V
-    np.testing.assert_allclose(sums_n[:, 1], sums[:, 1], rtol=2e-5)
-    np.testing.assert_allclose(st.out[:, 47] / sums_n[:, 0], abs_ref, rtol=2e-5)
+    out = native.track_level(lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(), T_np, ab, params.min_z,
+                             delta, True)
+    n_valid = out[:, 45]
+    assert n_valid.min() > 100
+    np.testing.assert_array_equal(n_valid, sums[:, 0])  # the same pixels are in V
+    np.testing.assert_allclose(out[:, 46], sums[:, 1], rtol=2e-5)
+    np.testing.assert_allclose(out[:, 47] / n_valid, abs_ref, rtol=2e-5)
+    A = native.symmetric_9x9(out[:, :45]) * (delta / n_valid)[:, None, None]  # Ω = W δ / max(|r|, δ)
+    H_n, g_n = A[:, :8, :8], A[:, :8, 8]
+    H_n[:, 6, 6] += 2 * w
+    H_n[:, 7, 7] += 2 * w
+    g_n[:, 6] += 2 * w * (ab[:, 0] - 1)
+    g_n[:, 7] += 2 * w * ab[:, 1]
     scale = np.abs(H_ref).max(axis=(1, 2), keepdims=True)
     np.testing.assert_allclose(H_n / scale, H_ref / scale, atol=2e-5)
     np.testing.assert_allclose(g_n, g_ref, atol=2e-5 * np.abs(g_ref).max())
 
 
+@needs_kernels
 def test_track_level_is_independent_of_threads_and_skips_inactive(pair):
     I_f, I_kf, mu, Wm, K, T = pair
-    lv = TR._build_levels(I_f, I_kf, mu, K, Wm, 4)[0]
+    lv = PY.build_levels(I_f, I_kf, mu, K, Wm, 4)[0]
     args = (lv.X, lv.I_kf, lv.W, lv.ok_f, lv.I_f_stack, lv.cam.numpy(), _perturbed(T), np.array([[1.0, 0.0]] * 2),
             1e-3, 9 / 255, True)
     one = native.track_level(*args, min_pixels_per_thread=10**9)
@@ -110,13 +143,14 @@ def test_track_level_is_independent_of_threads_and_skips_inactive(pair):
     np.testing.assert_array_equal(part[1], one[1])
 
 
+@needs_kernels
 @pytest.mark.parametrize("solver,multistart", [("gn", False), ("lm", False), ("gn", True)])
 def test_track_matches_torch(pair, solver, multistart):
     """The whole coarse-to-fine alignment (fe_pyramid + fe_align, the controller in C, against the torch levels
     and the Python controller): the same pose (to 1e-4 m / rad), a, b, |V|, status and about the same iterations;
     with extra starts, the same start is chosen (a far one that must lose, and one near the truth)."""
     I_f, I_kf, mu, Wm, K, T = pair
-    params = TR.TrackingParams(solver=solver)
+    params = TrackingParams(solver=solver)
     init = torch.from_numpy(_perturbed(T)).float()
     guesses = None
     if multistart:
@@ -138,11 +172,12 @@ def test_track_matches_torch(pair, solver, multistart):
     assert (err(nat) - err(ref)).abs().max() < 1e-4
 
 
+@needs_kernels
 def test_align_is_independent_of_threads(pair):
     """fe_align shares the elements out over the threads: each element's numbers are bit-identical either way."""
     I_f, I_kf, mu, Wm, K, T = pair
-    params = TR.TrackingParams()
-    levels, stats = native.pyramid(I_f, I_kf, mu, Wm, TR._pyramid_cameras(K, 4))
+    params = TrackingParams()
+    levels, _ = native.pyramid(I_f, I_kf, mu, Wm, PY.pyramid_cameras(K, 4))
     Ts = np.stack([_perturbed(T), _perturbed(T)])
     Ts[1, :, 2, 3] += 0.5
     args = ([(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam) for lv in levels], Ts, np.ones((2, 2, 2)) * [1, 0],
@@ -155,19 +190,21 @@ def test_align_is_independent_of_threads(pair):
     assert np.all(one[3] > 0) and np.isfinite(one[0]).all()
 
 
+@needs_kernels
 def test_pyramid_statistics_match_torch(pair):
     """fe_pyramid's per-element usable-pixel count, median depth (torch.nanmedian's lower median) and frame std."""
     I_f, I_kf, mu, Wm, K, _ = pair
     mu = mu.clone()
     mu[0, 0, :9] = 0.0  # not usable: <= 0
     mu[0, 1, :5] = -1.0
-    _, stats = native.pyramid(I_f, I_kf, mu, Wm, TR._pyramid_cameras(K, 4))
-    ok = TR.valid_inverse_depth(mu)
+    _, stats = native.pyramid(I_f, I_kf, mu, Wm, PY.pyramid_cameras(K, 4))
+    ok = PY.valid_inverse_depth(mu)
     np.testing.assert_array_equal(stats[:, 0], ok.sum((1, 2)).numpy())
-    np.testing.assert_array_equal(stats[:, 1], TR._median_depth(mu, ok).double().numpy())
+    np.testing.assert_array_equal(stats[:, 1], PY.median_depth(mu, ok).double().numpy())
     np.testing.assert_allclose(stats[:, 2], I_f.reshape(2, -1).double().std(1).numpy(), rtol=1e-9)
 
 
+@needs_kernels
 @pytest.mark.parametrize("zero_mean", [True, False])
 def test_depth_search_matches_torch(pair, zero_mean):
     I_f, I_kf, mu, _, K, T = pair
@@ -195,6 +232,12 @@ def test_depth_search_matches_torch(pair, zero_mean):
         assert torch.quantile(err_nat, q) <= 1.5 * torch.quantile(err_ref, q) + 1e-6, q
     assert torch.quantile(err_nat, 0.5) < 1e-5
     assert torch.equal(torch.isfinite(nat.best_ncc), torch.isfinite(ref.best_ncc))
+    # τ² of the measurements (tau2_of in kernels.c, from the rays in pixels) against tau2_one_pixel's torch path
+    # (float32 noise near the epipole, see test_tau2_matches_torch)
+    with native.disabled():
+        t2_ref = tau2_one_pixel(mu, sigma, T, K)
+    rel = ((nat.tau2.double() - t2_ref.double()) / t2_ref.double()).abs().flatten()
+    assert torch.quantile(rel, 0.5) < 1e-6 and torch.quantile(rel, 0.99) < 1e-4
 
 
 def test_disabled_by_environment():
@@ -204,31 +247,15 @@ def test_disabled_by_environment():
     assert out.split() == ["False", "disabled"]
 
 
-def test_build_failure_falls_back_with_a_reason(tmp_path):
-    """A source that does not compile: the kernels are unavailable, status says why, and tracking still runs."""
-    bad = tmp_path / "kernels.c"
-    bad.write_text("this is not C\n")
-    code = (
-        "import pathlib, torch; from frontend_eval import native; native._SOURCE = pathlib.Path(%r);"
-        "from frontend_eval.frontend.tracking import track;"
-        "I = torch.rand(1, 32, 48); K = torch.tensor([[[40., 0, 24], [0, 40, 16], [0, 0, 1]]]);"
-        "r = track(I, I, torch.full((1, 32, 48), 0.2), K);"
-        "print(native.available()); print(native.status()); print(tuple(r.T_f_kf.shape))" % str(bad)
-    )
-    env = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path / "cache")}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
-    lines = out.strip().splitlines()
-    assert lines[0] == "False"
-    assert lines[1].startswith("unavailable:") and "kernels.c" in lines[1]
-    assert lines[2] == "(1, 4, 4)"  # the torch path ran
-
-
 def test_params_dataclass_unchanged_by_native():
     """The native path is an implementation detail: no tracking parameter selects it."""
-    names = {f.name for f in dataclasses.fields(TR.TrackingParams)}
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(TrackingParams)}
     assert not any("native" in n for n in names)
 
 
+@needs_kernels
 def test_tau2_matches_torch(pair):
     _, _, mu, _, K, T = pair
     mu = torch.nan_to_num(mu, nan=0.1)
@@ -252,6 +279,7 @@ def test_tau2_matches_torch(pair):
     assert torch.quantile(err_nat.flatten(), 0.99) < 1e-4
 
 
+@needs_kernels
 def test_depth_search_threads_give_the_same_result(pair):
     """Split over elements (B >= threads) or over candidates (a single stream): bit-identical to one thread."""
     from frontend_eval.frontend.depth_search import _grid_normaliser, _ray_maps
@@ -272,17 +300,7 @@ def test_depth_search_threads_give_the_same_result(pair):
             assert torch.equal(x.nan_to_num(-7.0), y.nan_to_num(-7.0))
 
 
-def test_a_new_build_replaces_older_ones(tmp_path):
-    stale = tmp_path / "native" / "fe_kernels_0123456789abcdef.so"
-    stale.parent.mkdir(parents=True)
-    stale.write_bytes(b"old build")
-    code = "from frontend_eval import native; print(native.available())"
-    env = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path)}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
-    assert out.strip() == "True"
-    assert not stale.exists() and len(list(stale.parent.glob("fe_kernels_*.so"))) == 1
-
-
+@needs_kernels
 @pytest.mark.parametrize("penalty,with_failed", [(False, False), (True, True), (True, False)])
 def test_posterior_matches_torch(penalty, with_failed):
     """fe_posterior against update_posterior's torch path, on states and measurements that cover the mixture's
@@ -314,6 +332,7 @@ def test_posterior_matches_torch(penalty, with_failed):
     assert (ref.alpha < a - 0.5).any() and (ref.alpha > a + 0.5).any()  # both kinds of measurement occurred
 
 
+@needs_kernels
 def test_pipeline_is_independent_of_threads(tmp_path):
     """Determinism across machines: a batch of snippets through the whole front-end (native kernels) gives
     bit-identical poses and keyframe maps with 1 and 2 threads."""
@@ -340,6 +359,7 @@ def test_pipeline_is_independent_of_threads(tmp_path):
         np.testing.assert_array_equal(x.keyframes[0].inlier_prob, y.keyframes[0].inlier_prob)
 
 
+@needs_kernels
 def test_argmax_classes_matches_torch():
     """Keyframe labels: the first class of highest probability, ties included (as torch's max(0).indices)."""
     g = torch.Generator().manual_seed(1)
@@ -350,3 +370,118 @@ def test_argmax_classes_matches_torch():
     out = native.argmax_classes(p)
     np.testing.assert_array_equal(out, ref)
     assert (out[:5] == 0).all() and (out[5:8] == 3).all()
+
+
+# ---- the build: one interface, the fallbacks, the cache ------------------------------------------------------
+
+_TRACK_TINY = """
+import torch
+from frontend_eval import native
+from frontend_eval.frontend.backend import select_backend
+from frontend_eval.frontend.tracking import track
+I = torch.rand(1, 32, 48)
+K = torch.tensor([[[40., 0, 24], [0, 40, 16], [0, 0, 1]]])
+r = track(I, I, torch.full((1, 32, 48), 0.2), K)
+print(native.available())
+print(native.status())
+print(select_backend("cpu").name, tuple(r.T_f_kf.shape))
+"""
+
+
+def test_header_declares_every_kernel_once():
+    """kernels.h's cdef part holds only what cffi parses (no preprocessor line), and declares exactly the kernels
+    that kernels.c defines (and, when loaded, that the cffi module exposes)."""
+    header = (NATIVE_DIR / "kernels.h").read_text()
+    cdef = build.cdef_text(header)
+    assert not [ln for ln in cdef.splitlines() if ln.strip().startswith("#")]
+    declared = re.findall(r"^int (fe_\w+)\(", cdef, re.MULTILINE)
+    defined = re.findall(r"^int (fe_\w+)\(", (NATIVE_DIR / "kernels.c").read_text(), re.MULTILINE)
+    assert len(declared) == len(set(declared)) == 7
+    assert sorted(declared) == sorted(defined)
+    if native.available():
+        assert sorted(n for n in dir(native.lib()) if n.startswith("fe_")) == sorted(declared)
+
+
+@needs_kernels
+def test_a_definition_that_disagrees_with_the_header_does_not_build(tmp_path):
+    """The compiler checks kernels.c against kernels.h: one parameter type changed in a copy of kernels.c is a
+    build error, so the kernels are unavailable (status names the conflict) and tracking runs on the torch path."""
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "kernels.h").write_text((NATIVE_DIR / "kernels.h").read_text())
+    c = (NATIVE_DIR / "kernels.c").read_text()
+    defn = "int fe_tau2(int B, int H, int W, const float *lo, const float *hi, const float *P, const float *kt,"
+    assert c.count(defn) == 1
+    (src / "kernels.c").write_text(c.replace(defn, defn.replace("const float *kt", "const double *kt")))
+    code = f"from frontend_eval.native import build; build.SOURCE_DIR = build.Path({str(src)!r})\n" + _TRACK_TINY
+    lines = _run(code, tmp_path)
+    assert lines[0] == "False"
+    assert lines[1].startswith("unavailable: ") and "failed" in lines[1] and "conflicting types" in lines[1], lines
+    assert "fe_tau2" in lines[1] and "kernels.c" in lines[1]
+    assert lines[2] == "torch (1, 4, 4)"  # the torch path ran
+
+
+@pytest.mark.parametrize("missing", ["compiler", "cffi", "python_headers"])
+def test_a_missing_toolchain_falls_back_to_torch(tmp_path, missing):
+    """No C compiler ($CC pointing nowhere and no cc/gcc/clang on PATH), no cffi, or no Python.h: the kernels are
+    unavailable with that reason, and the front-end runs on the torch path."""
+    env, pre = {}, ""
+    if missing == "compiler":
+        (tmp_path / "empty_bin").mkdir()
+        env = {"CC": str(tmp_path / "no-such-cc"), "PATH": str(tmp_path / "empty_bin")}
+    elif missing == "cffi":
+        pre = "import sys; sys.modules['cffi'] = None\n"  # import cffi raises ImportError
+    else:
+        pre = ("import sysconfig; _p = sysconfig.get_paths; "
+               "sysconfig.get_paths = lambda *a, **k: {**_p(*a, **k), 'include': '/nonexistent', "
+               "'platinclude': '/nonexistent'}\n")
+    lines = _run(pre + _TRACK_TINY, tmp_path, **env)
+    expected = {"compiler": "unavailable: no C compiler found (tried $CC, cc, gcc, clang)",
+                "cffi": "unavailable: cffi is not installed",
+                "python_headers": "unavailable: no Python headers (Python.h not in /nonexistent"}[missing]
+    assert lines[0] == "False"
+    assert lines[1].startswith(expected), lines
+    assert lines[2] == "torch (1, 4, 4)"
+    assert not list((tmp_path / "cache").rglob("*.so"))  # nothing half-built left behind
+
+
+@needs_kernels
+def test_cache_is_per_host_and_flags_and_safe_for_concurrent_first_use(tmp_path):
+    """Two first uses at once, with per-CPU flags from $FRONTEND_EVAL_NATIVE_FLAGS: both load the kernels, the
+    flags reach the build (status) and its cache key; the build of another host survives, a stale build of this
+    host's configuration (older sources) is removed, and no temporary file is left."""
+    flag = "-DFRONTEND_EVAL_TEST_FLAG=1"
+    code = """
+    import json
+    from frontend_eval import native
+    from frontend_eval.native import build
+    print(json.dumps([native.available(), native.status(), build.plan().config, build.plan().path.name]))
+    """
+    env = {**os.environ, "FRONTEND_EVAL_CACHE": str(tmp_path / "cache"), "FRONTEND_EVAL_NATIVE_FLAGS": flag}
+    plain = _run("from frontend_eval.native import build; print(build.plan().config)", tmp_path,
+                 FRONTEND_EVAL_NATIVE_FLAGS=None)[0]
+    config = _run("from frontend_eval.native import build; print(build.plan().config)", tmp_path,
+                  FRONTEND_EVAL_NATIVE_FLAGS=flag)[0]
+    assert config != plain  # the flags are part of the key
+    cache = tmp_path / "cache" / "native"
+    cache.mkdir(parents=True)
+    suffix = build.plan().path.name.split(".", 1)[1]
+    other_host = cache / f"fe_kernels_{'0' * 16}_{'1' * 16}.{suffix}"
+    stale = cache / f"fe_kernels_{config}_{'2' * 16}.{suffix}"
+    plain_build = cache / f"fe_kernels_{plain}_{'3' * 16}.{suffix}"  # this host without the flags: kept
+    for f in (other_host, stale, plain_build):
+        f.write_bytes(b"a build")
+    procs = [subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    import json
+
+    results = []
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        results.append(json.loads(out))
+    for ok, status, cfg, name in results:
+        assert ok and status.startswith("loaded (") and flag in status, status
+        assert cfg == config and name.startswith(f"fe_kernels_{config}_") and name in status
+    assert other_host.exists() and plain_build.exists() and not stale.exists()
+    assert sorted(p.name for p in cache.iterdir()) == sorted([other_host.name, plain_build.name, results[0][3]])

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from frontend_eval.cli.main import main
 from torch import nn
 
-from frontend_eval.cli.main import main
 from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.networks.checkpoint import (
@@ -25,6 +25,7 @@ from frontend_eval.predictors import (
     NetworkPredictor,
     NetworkPredictorParams,
     make_predictor,
+    predictor_params,
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch.jit is deprecated in torch 2.x
@@ -323,15 +324,32 @@ def test_spec_and_params_errors(depth_ckpt):
 
 def test_sweep_plan_checks_a_network_source(tmp_path, street_root, config_file, depth_ckpt, depth_net):
     from frontend_eval.config import load_config
-    from frontend_eval.sweep.plan import Source, _predictor_params, plan_units
+    from frontend_eval.evaluation.protocols import Method, Protocol
+    from frontend_eval.frontend.settings import SETTINGS
+    from frontend_eval.sweep.plan import Source, plan_units
 
     cfg = load_config(config_file)
     good = Source(str(street_root), None, cfg, f"network:{depth_ckpt}")
-    assert _predictor_params(good) is None or isinstance(_predictor_params(good), NetworkPredictorParams)
-    assert len(plan_units([good], ["full"], ["frontend"], "sequence")) == 1
+    plan = ([SETTINGS["full"]], [Method.FRONTEND], Protocol.SEQUENCE)
+    assert len(plan_units([good], *plan)) == 1
     bad = _save(tmp_path / "res.pt", depth_net, resolution=(64, 208))
     with pytest.raises(DataError, match="64x208"):
-        plan_units([Source(str(street_root), None, cfg, f"network:{bad}")], ["full"], ["frontend"], "sequence")
+        plan_units([Source(str(street_root), None, cfg, f"network:{bad}")], *plan)
+
+
+def test_predictor_params_from_the_config():
+    """The network runs on --device unless the config names one; the CLI's overrides replace config fields."""
+    from frontend_eval.config import PredictorConfig
+
+    cfg = PredictorConfig(network=NetworkPredictorParams(batch_size=4))
+    p = predictor_params("network:x.pt", cfg, "cuda:1")
+    assert (p.device, p.batch_size, p.semantic) == ("cuda:1", 4, None)
+    named = PredictorConfig(network=NetworkPredictorParams(device="cpu"))
+    assert predictor_params("network:x.pt", named, "cuda").device == "cpu"
+    p = predictor_params(" network:x.pt", named, network={"device": "cuda", "semantic": "s.pt", "batch_size": 2})
+    assert (p.device, p.semantic, p.batch_size) == ("cuda", "s.pt", 2)
+    with pytest.raises(ConfigError, match="batch_size must be a positive integer"):
+        predictor_params("network:x.pt", cfg, network={"batch_size": 0})
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

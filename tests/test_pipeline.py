@@ -19,14 +19,21 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import DataError
 from frontend_eval.evaluation.ate import relative_positions, zhou_ate
 from frontend_eval.evaluation.segmentation import ConfusionMatrix
+from frontend_eval.frontend import pipeline
+from frontend_eval.frontend.backend import Backend
+from frontend_eval.frontend.batch_state import BatchState
+from frontend_eval.frontend.keyframe_prior import keyframe_prior
+from frontend_eval.frontend.keyframes import keyframe_due
 from frontend_eval.frontend.params import FrontendParams, KeyframeParams
-from frontend_eval.frontend.pipeline import run_snippets
+from frontend_eval.frontend.pipeline import run_snippets, track_frame
 from frontend_eval.frontend.settings import SETTINGS
+from frontend_eval.frontend.tracking import TrackingResult
 from frontend_eval.predictors import (
     FramePrediction,
     Predictor,
@@ -335,3 +342,79 @@ def test_black_frame_is_flagged(street, street_pred):
     assert r.frame_failed[3]
     assert r.reasons[3]
     assert not r.frame_failed[:3].any()
+
+
+# ------------------------------------------------------------------------- 8. the steps of Algorithm 1, by hand
+def test_keyframe_due_each_criterion_alone_and_none():
+    params = KeyframeParams(max_frames=10, min_valid_ratio=0.5)
+    cases = [  # (frames since the keyframe, |V| ratio, tracking failed) -> due
+        ((10, 0.9, False), True),   # N frames since the keyframe, alone
+        ((3, 0.49, False), True),   # |V| ratio below the threshold, alone
+        ((3, 0.9, True), True),     # tracking failed, alone
+        ((9, 0.5, False), False),   # none: one frame short of N, the ratio at (not below) the threshold
+        ((0, 1.0, False), False),   # none
+        ((12, 0.1, True), True),    # all three
+    ]
+    since = torch.tensor([c[0][0] for c in cases])
+    ratio = torch.tensor([c[0][1] for c in cases])
+    failed = torch.tensor([c[0][2] for c in cases])
+    assert keyframe_due(since, ratio, failed, params).tolist() == [c[1] for c in cases]
+
+
+def _pose(theta: float, t) -> torch.Tensor:
+    """Rotation by theta about the camera's y axis and translation t, (4,4) float64."""
+    c, s = np.cos(theta), np.sin(theta)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T[:3, 3] = t
+    return torch.from_numpy(T)
+
+
+def _failed_tracking(calls):
+    """A stand-in for tracking.track that records its initial pose and fails (so the guess becomes the pose)."""
+    def stub(I_f, I_kf, mu, K, T_f_kf_init=None, extra_guesses=None, **_):
+        calls.append((T_f_kf_init.clone(), extra_guesses))
+        B = I_f.shape[0]
+        nan = torch.full((B,), float("nan"))
+        return TrackingResult(T_f_kf=torch.full((B, 4, 4), float("nan")), a=nan, b=nan, valid_ratio=torch.zeros(B),
+                              n_valid=torch.zeros(B, dtype=torch.int64), photometric_error=torch.zeros(B),
+                              cost=torch.full((B,), float("inf")), iterations=torch.zeros(B, dtype=torch.int64),
+                              failed=torch.ones(B, dtype=torch.bool), reasons=["stub"] * B)
+    return stub
+
+
+@pytest.mark.parametrize("constant_motion", [True, False])
+def test_track_frame_starts_from_the_constant_motion_guess(monkeypatch, constant_motion):
+    # the camera turns by 4 degrees and moves by t (in its own frame) every frame: T_w_c(k) = M^k, M = [R(θ), t].
+    # Constant motion predicts T_w_c(2) = T_w_c(1) (T_w_c(0)^-1 T_w_c(1)) = M^2, by hand: R(2θ), t + R(θ) t;
+    # and T_w_c(3) = M^3 = [R(3θ), t + R(θ) t + R(2θ) t].
+    theta, t = np.deg2rad(4.0), np.array([0.05, -0.01, 0.8])
+    rot = lambda a: _pose(a, np.zeros(3))[:3, :3].numpy()
+    M = _pose(theta, t)
+    M2 = _pose(2 * theta, t + rot(theta) @ t)
+    M3 = _pose(3 * theta, t + rot(theta) @ t + rot(2 * theta) @ t)
+    calls = []
+    monkeypatch.setattr(pipeline, "track", _failed_tracking(calls))
+    h = w = 16
+    K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]])
+    prior = keyframe_prior(torch.full((1, h, w), 0.5), torch.ones(1, h, w), 0.1, 10.0)
+    st = BatchState.start([None], [np.arange(4)], K, torch.rand(1, h, w), prior, prior.mu, None, [0])
+    st.T_w_c[0, 1] = M  # frame 1 tracked
+    params = FrontendParams(constant_motion=constant_motion, initial_forward_guesses=(0.1,))
+    image = torch.rand(1, h, w)
+    for i in (2, 3):
+        tracked = track_frame(st, i, image, SETTINGS["none"], params, Backend("torch", "test"))
+        assert not bool(tracked.ok[0]) and st.failed[0, i] and st.reasons[0][i] == "stub"
+    expected = (M2, M3) if constant_motion else (M, M)  # without the model: the last pose
+    for (T_init, guesses), T_w_c, exp in zip(calls, (st.T_w_c[0, 2], st.T_w_c[0, 3]), expected):
+        torch.testing.assert_close(T_w_c, exp, atol=1e-12, rtol=0)  # a failed frame keeps the guess
+        # tracking starts from the guess against the keyframe (frame 0, the identity): T_f_kf = T_w_c^-1
+        torch.testing.assert_close(T_init[0].double(), torch.linalg.inv(exp), atol=1e-6, rtol=0)
+        assert (guesses is None) == constant_motion  # forward guesses only without a motion history
+    assert int(st.frames_since_kf[0]) == 2
+
+
+def test_backend_is_recorded(room):
+    pred = make_predictor("simulated", room)
+    (r,) = run_snippets(room, [np.arange(0, 3)], pred, SETTINGS["none"], backend=Backend("torch", "chosen by the test"))
+    assert r.backend == "torch (chosen by the test)"

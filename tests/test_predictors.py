@@ -1,4 +1,5 @@
-"""Predictors: simulated (error levels, mask, semantics, determinism), files, sensor, AllOnesMask, make_predictor."""
+"""Predictors: simulated (error levels, mask, semantics, determinism), files (reader and writer), sensor,
+AllOnesMask, make_predictor and predictor_params."""
 
 from __future__ import annotations
 
@@ -20,7 +21,9 @@ from frontend_eval.predictors import (
     SimulatedPredictor,
     SimulatedPredictorParams,
     make_predictor,
+    predictor_params,
 )
+from frontend_eval.predictors.files import frame_files, write_frame
 from frontend_eval.predictors.simulated import drawn_scale
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -288,6 +291,33 @@ def test_files_npy_round_trip_and_logits(tmp_path):
     assert np.allclose(p.class_probs[0].numpy(), truth[1][2], atol=1e-6)
 
 
+def test_files_writer_round_trip(tmp_path):
+    """write_frame stores float32 arrays under the names the reader looks for; without probabilities a stale
+    _probs.npy of the frame is removed (the reader then serves none)."""
+    seq = FakeSequence("seqW", [None] * 2, class_names=["a", "b"], hw=(4, 5))
+    rng = np.random.default_rng(0)
+    folder = tmp_path / "seqW"
+    frames = []
+    for i in range(2):
+        inv = rng.uniform(0.1, 2.0, (4, 5))
+        mask = rng.uniform(0.0, 1.0, (4, 5))
+        probs = rng.dirichlet([1.0, 1.0], (4, 5)).transpose(2, 0, 1)
+        write_frame(folder, i, inv, mask, probs)
+        frames.append((inv, mask, probs))
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for i in range(2)
+                                                              for p in frame_files(folder, i, True))
+    pred = FilesPredictor(tmp_path).predict(seq, [1, 0])
+    for b, i in enumerate([1, 0]):
+        inv, mask, probs = frames[i]
+        assert np.array_equal(pred.inv_depth[b].numpy(), inv.astype(np.float32))
+        assert np.array_equal(pred.inlier_prob[b].numpy(), mask.astype(np.float32))
+        assert np.allclose(pred.class_probs[b].numpy(), probs, atol=1e-6)
+    for i in range(2):
+        write_frame(folder, i, frames[i][0], frames[i][1], None)
+    assert not any(p.name.endswith("_probs.npy") for p in folder.iterdir())
+    assert FilesPredictor(tmp_path).predict(seq, [0]).class_probs is None
+
+
 def test_files_png_layout(tmp_path):
     seq = FakeSequence("seqP", [None] * 2, hw=(5, 7))
     rng = np.random.default_rng(2)
@@ -409,3 +439,24 @@ def test_make_predictor_specs(tmp_path, street):
         make_predictor("magic")
     with pytest.raises(DataError):
         make_predictor(f"files:{tmp_path}", street)
+    with pytest.raises(ConfigError, match=r"empty predictor spec \(use one of: simulated, files:DIR"):
+        make_predictor("  ")
+    with pytest.raises(ConfigError, match="unknown predictor 'simulated:x'"):
+        make_predictor("simulated:x")
+    with pytest.raises(ConfigError, match="predictor spec 'files:' needs a folder: files:DIR"):
+        make_predictor("files:")
+    with pytest.raises(ConfigError, match="predictor spec 'network:' needs a checkpoint"):
+        make_predictor("network")
+
+
+def test_predictor_params_pick_the_configs_section():
+    from frontend_eval.config import PredictorConfig
+    from frontend_eval.predictors import SensorPredictorParams
+
+    cfg = PredictorConfig(simulated=SimulatedPredictorParams(seed=7), sensor=SensorPredictorParams(edge_width_px=2.0))
+    assert predictor_params("simulated", cfg) is cfg.simulated
+    assert predictor_params(" sensor ", cfg, "cuda") is cfg.sensor
+    assert predictor_params("files:/tmp/x", cfg) is None
+    with pytest.raises(ConfigError, match=r"unknown predictor 'magic' \(valid: simulated, files:DIR, sensor, "
+                                          r"network:CKPT\)"):
+        predictor_params("magic", cfg)

@@ -96,6 +96,109 @@ def test_a_complete_run_has_verified_parts_and_manifest(reference):
     assert not (reference / ".lock").exists()  # released at the end
 
 
+def test_the_run_folder_keeps_the_names_runs_have_always_written(reference, street):
+    """Every file is where frontend-eval has always put it (so a run folder made by an older version reads and
+    resumes): the names spelled out here, and no temporary file left behind."""
+    names = {p.relative_to(reference).as_posix() for p in reference.rglob("*") if p.is_file()}
+    data = Path(street).name  # the dataset's label: its folder's name
+    unit = f"kitti_snippets__{data}__street_s5__frontend-full__000000"
+    for rel in ("config.yaml", "inputs.json", "versions.json", "manifest.json", "snippets.csv", "segmentation.csv",
+                f"parts/{unit}.csv", f"parts/{unit}.manifest.json", "tables/table1.md", "tables/table1.tex",
+                f"trajectories/kitti_snippets/{data}/street_s5/frontend-full/000004.txt",
+                f"trajectories/kitti_snippets/{data}/street_s5/gt/000004.txt",
+                "figures/ate_kitti_snippets.png", "figures/outlier_mask.npz", "figures/outlier_mask.png"):
+        assert rel in names, (rel, sorted(names))
+    assert not [n for n in names if n.endswith(".tmp") or ".tmp." in n]
+
+
+def test_run_layout_names():
+    from frontend_eval.sweep.layout import RunLayout, method_label
+
+    lay = RunLayout("/r")
+    assert lay.trajectory("kitti_snippets", "my data", "seq/1", method_label("frontend", "om_dw"), 16) == Path(
+        "/r/trajectories/kitti_snippets/my_data/seq_1/frontend-om_dw/000016.txt")
+    assert lay.trajectory("scannet_snippets", "room", "room_s1", method_label("orb_short", ""), 3) == Path(
+        "/r/trajectories/scannet_snippets/room/room_s1/orb_short/000003.txt")
+    assert lay.sequence_output("my data", "09", "none") == Path("/r/sequences/my_data/09/none")
+    assert lay.part_segmentation("k") == Path("/r/parts/k.seg.csv") and lay.lock == Path("/r/.lock")
+    assert lay.point_cloud_figure("a b", "full") == Path("/r/figures/pointcloud_a_b_full.png")
+    assert lay.relative(lay.part_manifest("k")) == "parts/k.manifest.json"
+
+
+def test_part_keys_are_read_from_rows_files_and_manifests(tmp_path):
+    from frontend_eval.sweep.layout import RunLayout
+
+    lay = RunLayout(tmp_path)
+    assert lay.part_keys() == []
+    (tmp_path / "parts").mkdir()
+    for name in ("b.csv", "b.seg.csv", "a.manifest.json", "c.seg.csv", ".b.csv.x8k2.tmp"):
+        (tmp_path / "parts" / name).write_text("")
+    assert lay.part_keys() == ["a", "b"]
+
+
+def test_an_atomic_write_that_fails_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
+    from frontend_eval.atomic import atomic_write
+
+    target = tmp_path / "snippets.csv"
+    target.write_text("old\n")
+
+    def half(f):
+        f.write(b"half a fi")
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(OSError):
+        atomic_write(target, half)
+    assert target.read_text() == "old\n" and os.listdir(tmp_path) == ["snippets.csv"]
+
+
+def test_trajectory_and_point_cloud_files_are_written_atomically(tmp_path, monkeypatch):
+    """Each writer leaves its file whole, with the mode open() gives (0o666 less the umask) and no temporary; a
+    write that fails at the rename keeps the file that was there."""
+    import frontend_eval.atomic as A
+    from frontend_eval.reporting.pointcloud import write_ply
+    from frontend_eval.trajectory_io import write_kitti_poses, write_tum_trajectory
+
+    umask = os.umask(0)
+    os.umask(umask)
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    writers = {"t.txt": lambda p: write_tum_trajectory(p, np.arange(3.0), poses),
+               "k.txt": lambda p: write_kitti_poses(p, poses),
+               "c.ply": lambda p: write_ply(p, np.zeros((2, 3), np.float32), np.zeros((2, 3), np.uint8))}
+    for name, write in writers.items():
+        write(tmp_path / name)
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~umask
+    assert sorted(os.listdir(tmp_path)) == sorted(writers)
+    assert (tmp_path / "k.txt").read_text().splitlines()[0].split()[:4] == ["1.000000000e+00"] + ["0.000000000e+00"] * 3
+
+    def full_disk(*a):
+        raise OSError(28, "No space left on device")
+
+    before = {name: (tmp_path / name).read_bytes() for name in writers}
+    monkeypatch.setattr(A.os, "replace", full_disk)
+    for name, write in writers.items():
+        with pytest.raises(OSError):
+            write(tmp_path / name)
+    monkeypatch.undo()
+    assert {name: (tmp_path / name).read_bytes() for name in writers} == before
+    assert sorted(os.listdir(tmp_path)) == sorted(writers)
+
+
+def test_a_folder_written_atomically_appears_whole_or_not_at_all(tmp_path):
+    from frontend_eval.atomic import atomic_folder
+
+    target = tmp_path / "street"
+    with pytest.raises(RuntimeError):
+        with atomic_folder(target) as tmp:
+            (tmp / "frame").write_text("1")
+            raise RuntimeError("rendering stopped")
+    assert os.listdir(tmp_path) == []
+    target.mkdir()
+    (target / "left_over").write_text("an incomplete attempt")
+    with atomic_folder(target) as tmp:
+        (tmp / "frame").write_text("2")
+    assert os.listdir(tmp_path) == ["street"] and os.listdir(target) == ["frame"]
+
+
 def test_truncated_empty_and_garbage_parts_are_named_and_recomputed(reference, street, config, tmp_path):
     out = copy_run(reference, tmp_path / "run")
     keys = sorted(p.name[: -len(".manifest.json")] for p in (out / "parts").glob("*.manifest.json"))

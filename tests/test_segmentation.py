@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from frontend_eval.evaluation.segmentation import ConfusionMatrix, miou
+from frontend_eval.evaluation.segmentation import ConfusionMatrix, iou_from_counts, miou, miou_from_counts
 
 # 3 classes, one ignore pixel (gt 255 at row 2, col 0, where the prediction says 2).
 GT = np.array([[0, 0, 1],
@@ -37,6 +37,29 @@ def test_hand_made_three_class_example():
     assert cm.total == 8
     assert miou([GT], [PRED], 3) == pytest.approx(11 / 18, rel=1e-15)
     assert miou(GT, PRED, 3) == pytest.approx(11 / 18, rel=1e-15)
+
+
+def test_counts_of_the_hand_made_example_and_the_ratios_from_them():
+    cm = ConfusionMatrix(4).update(GT, PRED)  # class 3 in neither gt nor pred
+    tp, fp, fn = cm.counts()
+    np.testing.assert_array_equal(tp, [2, 2, 2, 0])
+    np.testing.assert_array_equal(fp, [1, 1, 0, 0])
+    np.testing.assert_array_equal(fn, [1, 0, 1, 0])
+    np.testing.assert_allclose(iou_from_counts(tp, fp, fn)[:3], [1 / 2, 2 / 3, 2 / 3], rtol=1e-15)
+    assert math.isnan(iou_from_counts(tp, fp, fn)[3])
+    assert miou_from_counts(tp, fp, fn) == pytest.approx(11 / 18, rel=1e-15)
+    assert math.isnan(miou_from_counts([0, 0], [0, 0], [0, 0]))
+
+
+def test_counts_summed_over_images_give_the_one_matrix_miou():
+    """Table IV sums each class's tp, fp, fn over the snippets, then takes the ratios: the same as one matrix over
+    every label map (here by hand: image A is the example above, image B = all class 1 predicted 0)."""
+    b_gt, b_pred = np.ones((2, 2), np.uint8), np.zeros((2, 2), np.uint8)
+    a, b = ConfusionMatrix(3).update(GT, PRED), ConfusionMatrix(3).update(b_gt, b_pred)
+    summed = [x + y for x, y in zip(a.counts(), b.counts())]
+    # B adds FP 4 to class 0 and FN 4 to class 1: IoU0 = 2/(2+5+1), IoU1 = 2/(2+1+4), IoU2 = 2/3
+    assert miou_from_counts(*summed) == pytest.approx((2 / 8 + 2 / 7 + 2 / 3) / 3, rel=1e-15)
+    assert miou([GT, b_gt], [PRED, b_pred], 3) == pytest.approx((2 / 8 + 2 / 7 + 2 / 3) / 3, rel=1e-15)
 
 
 def test_absent_class_is_nan_and_left_out_of_the_mean():

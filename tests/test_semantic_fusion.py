@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
+from frontend_eval import native
+from frontend_eval.frontend.backend import Backend
 from frontend_eval.frontend.semantic_fusion import (
+    class_labels,
     fuse_class_probs,
+    propagate_and_fuse,
     propagate_class_probs,
 )
 
@@ -128,3 +133,31 @@ def test_bad_shapes_raise():
     with pytest.raises(ValueError):
         bad_mu = torch.ones(1, 4, 5)
         propagate_class_probs(torch.ones(1, 3, 4, 4), bad_mu, torch.ones(1, 4, 4), _T([0, 0, 0]), _K(), 0.5)
+
+
+# ---------------------------------------------------------------- propagate, then fuse; labels
+def test_propagate_and_fuse_is_the_shifted_prior_times_the_prediction():
+    # the hand-computed shift of the pure-translation test above: u' = u + 5, v' = v + 2
+    gen = torch.Generator().manual_seed(3)
+    C = 4
+    last = torch.rand(1, C, H, W, generator=gen).softmax(1)
+    new = torch.rand(1, C, H, W, generator=gen).softmax(1)
+    fused = propagate_and_fuse(last, torch.full((1, H, W), 0.5), torch.ones(1, H, W), _T([0.1, 0.04, 0.0]), _K(),
+                               new, min_inlier_prob=0.5)
+    product = last[:, :, : H - 2, : W - 5] * new[:, :, 2:, 5:]  # eq. 10 by hand where a prior landed
+    torch.testing.assert_close(fused[:, :, 2:, 5:], product / product.sum(1, keepdim=True))
+    assert torch.equal(fused[:, :, :2], new[:, :, :2]) and torch.equal(fused[:, :, :, :5], new[:, :, :, :5])
+
+
+BACKENDS = [Backend("torch", "test")] + ([Backend("native", "test")] if native.lib() is not None else [])
+
+
+@pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.name)
+def test_class_labels_first_class_of_highest_probability(backend):
+    probs = torch.tensor([[0.2, 0.5, 0.3],    # -> 1
+                          [0.4, 0.2, 0.4],    # tie of 0 and 2 -> 0
+                          [0.1, 0.45, 0.45],  # tie of 1 and 2 -> 1
+                          [0.0, 0.0, 1.0]]).T.reshape(3, 2, 2)  # -> 2
+    labels = class_labels(probs, backend)
+    assert labels.dtype == np.uint8
+    np.testing.assert_array_equal(labels, np.array([[1, 0], [1, 2]], dtype=np.uint8))

@@ -1,4 +1,5 @@
-"""Snippet windows (SfMLearner's N - 4 five-frame snippets), invalid frames, non-overlapping windows, Snippet.T_c0_c."""
+"""Snippet windows (SfMLearner's N - 4 five-frame snippets), invalid frames, non-overlapping windows, Snippet.T_c0_c;
+the scoring protocol a snippet length implies and the unit keys of a run folder."""
 
 from __future__ import annotations
 
@@ -125,3 +126,23 @@ def test_make_snippets_uses_valid_and_poses():
     seq3 = _FakeSequence(None, np.ones(n, bool))
     s3 = make_snippets(seq3, 6)
     assert [s.start for s in s3] == [0, 6] and s3[0].T_w_c is None
+
+
+def test_scoring_protocol_follows_the_snippet_length():
+    from frontend_eval.evaluation.protocols import Protocol, Scoring, scoring_of
+
+    assert scoring_of(Protocol.SNIPPETS, 5) == "kitti_snippets" == Scoring.KITTI_SNIPPETS  # Table I
+    assert scoring_of(Protocol.SNIPPETS, 6) == "scannet_snippets"  # Table III
+    assert scoring_of(Protocol.SEQUENCE, 3) == "sequence"
+
+
+def test_unit_keys_are_the_names_run_folders_already_have():
+    """A unit's key names its files under RUN/parts: the strings of earlier runs, so those still resume."""
+    from frontend_eval.evaluation.protocols import Method, Scoring
+    from frontend_eval.frontend.settings import SETTINGS
+    from frontend_eval.sweep.plan import Unit
+
+    full = Unit(0, Scoring.KITTI_SNIPPETS, "street", "street_s1", Method.FRONTEND, SETTINGS["om_dw"], 5, (16, 17))
+    assert full.key == "kitti_snippets__street__street_s1__frontend-om_dw__000016"
+    orb = Unit(1, Scoring.SCANNET_SNIPPETS, "my room", "s/1", Method.ORB_SHORT, None, 30, (0,))
+    assert orb.key == "scannet_snippets__my_room__s_1__orb_short__000000"

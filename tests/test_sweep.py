@@ -244,13 +244,19 @@ def test_embedded_default_prints_tables_i_to_iv(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = invoke("run", "--quiet")
     assert res.exit_code == 0, res.output
+    assert "rendering" not in res.output  # --quiet: no progress lines
     for title in ("Table I:", "Table II:", "Table III:", "Table IV:"):
         assert title in res.output
     assert "ORB (short, measured)" in res.output
     df = read_snippets(tmp_path / "runs" / "embedded" / "snippets.csv")
     assert set(df.protocol) == {"kitti_snippets", "scannet_snippets"}
     assert len(df) == 2 * 6 + 1 * 6  # street: 2 snippets x (5 settings + ORB); room: 1 snippet x (5 + ORB)
-    stamp = (tmp_path / "cache" / "embedded" / f"v{E.VERSION}" / "street" / ".complete").stat().st_mtime
-    res = invoke("run", "--quiet", "--settings", "full", "--methods", "frontend", "--out", tmp_path / "again")
+    sets = tmp_path / "cache" / "embedded" / f"v{E.VERSION}"
+    stamp = (sets / "street" / ".complete").stat().st_mtime
+    (sets / "room" / ".complete").unlink()  # as an interrupted render leaves it: rendered again, saying so
+    res = invoke("run", "--settings", "full", "--methods", "frontend", "--out", tmp_path / "again")
     assert res.exit_code == 0, res.output
-    assert (tmp_path / "cache" / "embedded" / f"v{E.VERSION}" / "street" / ".complete").stat().st_mtime == stamp
+    assert (sets / "street" / ".complete").stat().st_mtime == stamp
+    assert f"rendering the embedded room set (1 sequences) into {sets / 'room'} (once)" in res.output
+    assert "rendering the embedded street set" not in res.output and (sets / "room" / ".complete").is_file()
+    assert sorted(p.name for p in sets.iterdir()) == ["room", "street"]  # no temporary folder left

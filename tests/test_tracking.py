@@ -16,6 +16,20 @@ import torch
 
 from frontend_eval import geometry as G
 from frontend_eval import native
+from frontend_eval.frontend.backend import Backend, select_backend
+from frontend_eval.frontend.params import Solver
+from frontend_eval.frontend.photometric import (
+    affine_regulariser,
+    huber_loss,
+    huber_weight,
+    jacobian,
+    normal_equations,
+    photometric_objective,
+    residual_sums,
+    warp_residuals,
+)
+from frontend_eval.frontend.pyramid import build_levels
+from frontend_eval.frontend.solver import damped_step
 from frontend_eval.frontend.tracking import (
     TrackingParams,
     constant_motion_guess,
@@ -278,8 +292,10 @@ def test_constant_motion_guess():
 def test_params_validation():
     with pytest.raises(ValueError):
         TrackingParams(pyramid_levels=3)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="solver must be 'gn' or 'lm', got 'newton'"):
         TrackingParams(solver="newton")
+    p = TrackingParams(solver="lm")
+    assert p.solver is Solver.LM and p.solver == "lm" and f"{p.solver}" == "lm"
 
 
 def test_shape_errors(clean_pair):
@@ -301,23 +317,21 @@ def test_cuda_matches_cpu(clean_pair):
 def test_analytic_jacobian_matches_finite_differences(clean_pair):
     """∂r/∂(v, ω, a, b) of the left-multiplicative increment T ← exp(δ)T against central differences (float64), with
     I_f a linear ramp, for which bilinear sampling and the central-difference gradient are both exact."""
-    from frontend_eval.frontend import tracking as TR
-
     I_kf, _, mu, _, _ = clean_pair
     uv = G.pixel_grid(H, W, dtype=torch.float64)
     I_f = 0.2 + 0.0015 * uv[..., 0] + 0.004 * uv[..., 1]
-    lv = TR._build_levels(I_f[None], I_kf[None], mu[None], K_KITTI[None], torch.ones_like(mu)[None], 1)[0]
+    lv = build_levels(I_f[None], I_kf[None], mu[None], K_KITTI[None], torch.ones_like(mu)[None], 1)[0]
     T = (pose(0.01, 0.0, 0.05, 0.1, 0.2, 0.0) @ torch.linalg.inv(T_KF_F_TRUE))[None]
     ab = torch.tensor([[1.05, -0.02]], dtype=torch.float64)
-    w = TR._residuals(lv, T, ab, 1e-3)
-    J = TR._jacobian(lv, w)[0].permute(0, 2, 1).reshape(-1, 9)[:, :8].clone()
+    w = warp_residuals(lv, T, ab, 1e-3)
+    J = jacobian(lv, w)[0].permute(0, 2, 1).reshape(-1, 9)[:, :8].clone()
     eps = 1e-6
     num = torch.zeros_like(J)
     for k in range(8):
         d = torch.zeros(1, 8, dtype=torch.float64)
         d[0, k] = eps
-        rp = TR._residuals(lv, G.se3_exp(d[:, :6]) @ T, ab + d[:, 6:], 1e-3).r
-        rm = TR._residuals(lv, G.se3_exp(-d[:, :6]) @ T, ab - d[:, 6:], 1e-3).r
+        rp = warp_residuals(lv, G.se3_exp(d[:, :6]) @ T, ab + d[:, 6:], 1e-3).r
+        rm = warp_residuals(lv, G.se3_exp(-d[:, :6]) @ T, ab - d[:, 6:], 1e-3).r
         num[:, k] = ((rp - rm) / (2 * eps))[0].reshape(-1)
     # pixels whose warp lands >= 2 px inside the image (the gradient image is zero on its border)
     uvw = G.project(w.Y.flatten(2).transpose(1, 2), lv.K)[0][0]
@@ -329,8 +343,6 @@ def test_analytic_jacobian_matches_finite_differences(clean_pair):
 
 
 def test_huber_loss_and_irls_weight_agree():
-    from frontend_eval.frontend.tracking import huber_loss, huber_weight
-
     r = torch.linspace(-0.2, 0.2, 2001, dtype=torch.float64, requires_grad=True)
     delta = 9.0 / 255.0
     rho = huber_loss(r, delta)
@@ -338,18 +350,6 @@ def test_huber_loss_and_irls_weight_agree():
     assert torch.allclose(grad, huber_weight(r, delta) * r, atol=1e-12)  # ρ'(r) = w(r) r
     ref = torch.where(r.abs() <= delta, 0.5 * r * r, delta * (r.abs() - 0.5 * delta))
     assert torch.allclose(rho, ref, atol=1e-15)
-
-
-def test_host_se3_exp_matches_geometry():
-    """The solver's numpy SE(3) exponential against geometry.se3_exp (itself checked against matrix_exp)."""
-    from frontend_eval.frontend.tracking import _se3_exp_np
-
-    rng = np.random.default_rng(0)
-    xi = rng.normal(size=(64, 6)) * np.array([0.3, 0.3, 0.3, 0.5, 0.5, 0.5])
-    xi[:16, 3:] *= 1e-4  # the small-angle branch
-    xi[16:20, 3:] = 0.0
-    ref = G.se3_exp(torch.from_numpy(xi)).numpy()
-    assert np.abs(_se3_exp_np(xi) - ref).max() < 1e-14
 
 
 def test_cache_sized_chunks_give_the_same_result(clean_pair, box_pair):
@@ -367,3 +367,106 @@ def test_cache_sized_chunks_give_the_same_result(clean_pair, box_pair):
         pieces = track(I_f, I_kf, mu, K, Wt, T_init, params=TrackingParams(cpu_chunk_pixels=H * W))  # 1 at level 0
     assert torch.equal(whole.T_f_kf, pieces.T_f_kf) and torch.equal(whole.iterations, pieces.iterations)
     assert torch.equal(whole.a, pieces.a) and torch.equal(whole.cost, pieces.cost)
+
+
+def test_huber_weight_and_loss_hand_values():
+    """δ = 0.1: ρ(r) = r²/2 inside, δ(|r| − δ/2) outside; the IRLS weight min(1, δ/|r|)."""
+    r = torch.tensor([0.0, 0.05, -0.1, 0.2, -0.4], dtype=torch.float64)
+    torch.testing.assert_close(huber_weight(r, 0.1), torch.tensor([1.0, 1.0, 1.0, 0.5, 0.25], dtype=torch.float64))
+    torch.testing.assert_close(huber_loss(r, 0.1),
+                               torch.tensor([0.0, 0.00125, 0.005, 0.015, 0.035], dtype=torch.float64))
+
+
+def test_cost_of_eq5_on_a_2x2_image_by_hand():
+    """Eq. (5) on a 2x2 image at the identity pose (every pixel maps onto itself): r = I_f − (a I_kf + b) =
+    (0.03, −0.09, 0.29, 0), Huber (δ = 0.1) (0.00045, 0.00405, 0.024, 0), weighted by W = (1, 0.5, 0.25, 1) and
+    normalised by |V|, plus w[(a−1)² + b²] = 0.01 (0.1² + 0.05²); then with the third pixel's depth invalid."""
+    I_kf = torch.tensor([[[0.2, 0.4], [0.6, 0.8]]], dtype=torch.float64)
+    I_f = torch.tensor([[[0.2, 0.3], [0.9, 0.83]]], dtype=torch.float64)
+    Wt = torch.tensor([[[1.0, 0.5], [0.25, 1.0]]], dtype=torch.float64)
+    K = torch.tensor([[[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    T, ab = torch.eye(4, dtype=torch.float64)[None], torch.tensor([[1.1, -0.05]], dtype=torch.float64)
+    params = TrackingParams(huber_delta=0.1, w_affine=0.01)
+    mu = torch.ones_like(I_kf)
+    cost, n, err = photometric_cost(I_f, I_kf, mu, K, T, ab, Wt, params)
+    assert int(n[0]) == 4
+    assert float(cost[0]) == pytest.approx((0.00045 + 0.5 * 0.00405 + 0.25 * 0.024) / 4 + 0.01 * 0.0125, rel=1e-9)
+    assert float(err[0]) == pytest.approx((0.03 + 0.5 * 0.09 + 0.25 * 0.29) / 4, rel=1e-9)
+    mu[0, 1, 0] = float("nan")
+    cost, n, err = photometric_cost(I_f, I_kf, mu, K, T, ab, Wt, params)
+    assert int(n[0]) == 3
+    assert float(cost[0]) == pytest.approx((0.00045 + 0.5 * 0.00405) / 3 + 0.01 * 0.0125, rel=1e-9)
+    assert float(err[0]) == pytest.approx((0.03 + 0.5 * 0.09) / 3, rel=1e-9)
+    # the same through the named pieces, and |V| = 0 gives an infinite cost
+    ab_np = ab.numpy()
+    assert affine_regulariser(ab_np, 0.01)[0] == pytest.approx(0.000125, rel=1e-12)
+    assert np.isinf(photometric_objective(np.array([[0.0, 0.0]]), ab_np, 0.01)[0])
+
+
+def test_normal_equations_are_the_irls_system_of_eq5(clean_pair):
+    """g is the gradient of eq. (5) (central differences of the cost over (v, ω, a, b)), and H = JᵀΩJ/|V| + 2w E_ab
+    with J from central differences of the residual and Ω = W min(1, δ/|r|) (float64, I_f a linear ramp so that
+    bilinear sampling and its gradient image are exact; pixels landing near the border get W = 0)."""
+    I_kf, _, mu, _, _ = clean_pair
+    uv = G.pixel_grid(H, W, dtype=torch.float64)
+    I_f = 0.2 + 0.0015 * uv[..., 0] + 0.004 * uv[..., 1]
+    T = (pose(0.01, 0.0, 0.05, 0.1, 0.2, 0.0) @ torch.linalg.inv(T_KF_F_TRUE))[None]
+    ab = torch.tensor([[1.05, -0.02]], dtype=torch.float64)
+    delta, w_aff = 0.01, 0.3
+    lv = build_levels(I_f[None], I_kf[None], mu[None], K_KITTI[None], torch.ones_like(mu)[None], 1)[0]
+    uvw = G.project(warp_residuals(lv, T, ab, 1e-3).Y.flatten(2).transpose(1, 2), lv.K)[0][0].view(H, W, 2)
+    inner = (uvw[..., 0] > 2) & (uvw[..., 0] < W - 3) & (uvw[..., 1] > 2) & (uvw[..., 1] < H - 3)
+    g_ = torch.Generator().manual_seed(0)
+    Wt = torch.where(inner, 0.2 + 0.8 * torch.rand(H, W, generator=g_, dtype=torch.float64), torch.zeros_like(mu))
+    lv = build_levels(I_f[None], I_kf[None], mu[None], K_KITTI[None], Wt[None], 1)[0]
+    w = warp_residuals(lv, T, ab, 1e-3)
+    sums = residual_sums(w, lv.W, delta)
+    Hm, g = normal_equations(lv, w, sums[:, 0], ab.numpy(), delta, w_aff)
+
+    def cost(d):
+        T_d, ab_d = G.se3_exp(d[None, :6]) @ T, ab + d[None, 6:]
+        s = residual_sums(warp_residuals(lv, T_d, ab_d, 1e-3), lv.W, delta)
+        assert s[0, 0] == sums[0, 0]  # the same V
+        return photometric_objective(s, ab_d.numpy(), w_aff)[0]
+
+    eps = 1e-6
+    g_num, J_num = np.zeros(8), []
+    for k in range(8):
+        d = torch.zeros(8, dtype=torch.float64)
+        d[k] = eps
+        g_num[k] = (cost(d) - cost(-d)) / (2 * eps)
+        rp = warp_residuals(lv, G.se3_exp(d[None, :6]) @ T, ab + d[None, 6:], 1e-3).r
+        rm = warp_residuals(lv, G.se3_exp(-d[None, :6]) @ T, ab - d[None, 6:], 1e-3).r
+        J_num.append(((rp - rm) / (2 * eps)).reshape(-1).numpy())
+    np.testing.assert_allclose(g[0], g_num, rtol=1e-5, atol=1e-6 * np.abs(g_num).max())
+    J_num = np.stack(J_num, 1)  # (N, 8)
+    r = w.r.reshape(-1).numpy()
+    omega = (lv.W * w.valid).reshape(-1).numpy() * np.minimum(1.0, delta / np.maximum(np.abs(r), 1e-300))
+    H_ref = (J_num * omega[:, None]).T @ J_num / sums[0, 0] + np.diag([0.0] * 6 + [2 * w_aff] * 2)
+    assert 0.05 < (np.abs(r) > delta).mean() < 0.95  # both branches of the Huber norm occur
+    np.testing.assert_allclose(Hm[0], H_ref, rtol=1e-5, atol=1e-6 * np.abs(H_ref).max())
+
+
+def test_damped_step_hand_values():
+    """δ = −(H + λ diag H)⁻¹ g: Gauss-Newton (λ = 0) and LM (λ = 0.5) on a diagonal H; a NaN system gives no step."""
+    Hd = np.diag(np.arange(1.0, 9.0) * 2.0)
+    H_ = np.stack([Hd, Hd, np.full((8, 8), np.nan)])
+    g = np.ones((3, 8))
+    step = damped_step(H_, g, np.array([0.0, 0.5, 0.0]))
+    np.testing.assert_allclose(step[0], -1.0 / np.diag(Hd), rtol=1e-9)
+    np.testing.assert_allclose(step[1], -1.0 / (1.5 * np.diag(Hd)), rtol=1e-9)
+    np.testing.assert_array_equal(step[2], 0.0)
+
+
+def test_backend_argument_selects_the_path(clean_pair):
+    """backend= decides the path: a torch backend gives what the run with the kernels switched off gives, and the
+    default is the backend select_backend picks."""
+    I_kf, I_f, mu, _, _ = clean_pair
+    args = (*_batch(I_f, I_kf, mu), K_KITTI[None].float())
+    via_arg = track(*args, backend=Backend("torch", "chosen by the test"))
+    with native.disabled():
+        ref = track(*args)
+    assert torch.equal(via_arg.T_f_kf, ref.T_f_kf) and torch.equal(via_arg.iterations, ref.iterations)
+    default = track(*args)
+    chosen = track(*args, backend=select_backend("cpu"))
+    assert torch.equal(default.T_f_kf, chosen.T_f_kf) and torch.equal(default.cost, chosen.cost)

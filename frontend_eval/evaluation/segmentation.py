@@ -1,5 +1,8 @@
-"""Semantic segmentation scores from an accumulated confusion matrix: IoU = TP / (TP + FP + FN) per class, mIoU and
-pixel accuracy (ScanNet 2D benchmark / Cityscapes style: one matrix over all images, then the ratios).
+"""Semantic segmentation scores from accumulated counts: IoU = TP / (TP + FP + FN) per class, mIoU and pixel
+accuracy (ScanNet 2D benchmark / Cityscapes style: the counts are summed over all images first, then the ratios).
+
+``iou_from_counts`` and ``miou_from_counts`` are the one definition; ``ConfusionMatrix`` accumulates the counts of
+label maps, and a sweep's per-snippet counts (segmentation.csv) are summed per class before the same ratios.
 """
 
 from __future__ import annotations
@@ -7,6 +10,24 @@ from __future__ import annotations
 import numpy as np
 
 from ..labels import IGNORE_LABEL
+
+
+def iou_from_counts(tp, fp, fn) -> np.ndarray:
+    """Per-class IoU = TP / (TP + FP + FN) (PASCAL VOC / Cityscapes), float64 (n,); NaN where TP + FP + FN = 0 (a
+    class absent from both the ground truth and the prediction)."""
+    tp, fp, fn = (np.asarray(a, dtype=np.float64) for a in (tp, fp, fn))
+    denom = tp + fp + fn
+    out = np.full(denom.shape, np.nan)
+    np.divide(tp, denom, out=out, where=denom > 0)
+    return out
+
+
+def miou_from_counts(tp, fp, fn) -> float:
+    """mIoU: the mean of ``iou_from_counts`` over the classes with TP + FP + FN > 0 (a class only ever predicted
+    counts, with IoU 0); NaN when no class has a pixel."""
+    iou = iou_from_counts(tp, fp, fn)
+    ok = np.isfinite(iou)
+    return float(iou[ok].mean()) if ok.any() else float("nan")
 
 
 class ConfusionMatrix:
@@ -75,28 +96,28 @@ class ConfusionMatrix:
         """Evaluated (non-ignored) ground-truth pixels."""
         return int(self._counts.sum())
 
-    def iou(self) -> np.ndarray:
-        """Per-class IoU = TP / (TP + FP + FN), float64; NaN for a class absent from both gt and prediction."""
+    def counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tp, fp, fn) per class, int64 (n,) each; fn includes the out-of-range predictions of the class's pixels."""
         m = self._counts[:, : self.n_classes]
-        tp = np.diag(m).astype(np.float64)
-        fn = self._counts.sum(axis=1) - np.diag(m)  # includes out-of-range predictions
-        fp = m.sum(axis=0) - np.diag(m)
-        denom = (tp + fp + fn).astype(np.float64)
-        out = np.full(self.n_classes, np.nan)
-        np.divide(tp, denom, out=out, where=denom > 0)
-        return out
+        tp = np.diag(m).copy()
+        return tp, m.sum(axis=0) - tp, self._counts.sum(axis=1) - tp
+
+    def iou(self) -> np.ndarray:
+        """Per-class IoU (``iou_from_counts``), float64 (n,); NaN for a class absent from both gt and prediction."""
+        return iou_from_counts(*self.counts())
 
     def gt_present(self) -> np.ndarray:
         """(n,) bool: the class has at least one evaluated ground-truth pixel."""
         return self._counts.sum(axis=1) > 0
 
     def miou(self, present_only: bool = False) -> float:
-        """Mean IoU over classes with a defined IoU (nanmean, ScanNet style); ``present_only`` averages only over
-        classes present in the ground truth (classes only ever predicted, IoU 0, are then left out). NaN if none."""
-        iou = self.iou()
-        sel = self.gt_present() if present_only else np.isfinite(iou)
-        sel &= np.isfinite(iou)
-        return float(iou[sel].mean()) if sel.any() else float("nan")
+        """``miou_from_counts`` of the matrix (the mean over classes with a defined IoU); ``present_only`` averages
+        only over classes present in the ground truth (classes only ever predicted, IoU 0, are then left out)."""
+        counts = self.counts()
+        if present_only:
+            keep = self.gt_present()
+            counts = tuple(c[keep] for c in counts)
+        return miou_from_counts(*counts)
 
     def pixel_accuracy(self) -> float:
         """Correct pixels / evaluated pixels (out-of-range predictions count as wrong); NaN with no pixels."""

@@ -98,7 +98,8 @@ def snippet_windows(valid: np.ndarray, length: int, stride: int | None = None) -
 
 
 def frame_validity(sequence) -> np.ndarray:
-    """``sequence.valid``, and also False wherever a ground-truth pose row is not finite (NaN rows of invalid frames)."""
+    """``sequence.valid``, and also False wherever a ground-truth pose row is not finite (NaN rows of invalid
+    frames)."""
     valid = np.asarray(sequence.valid, dtype=bool).copy()
     if sequence.poses is not None:
         poses = np.asarray(sequence.poses)

@@ -1,7 +1,10 @@
 """Posterior update of the keyframe depth model (paper §IV "Posterior Update"), batched torch, inverse depth.
 
-The Vogiatzis–Hernández Gaussian×Beta approximation as SVO implements it (shared/design/references.md), given a
-measurement x with variance τ², state (μ, σ², a, b) and the outlier range z_range of the uniform component:
+The measurement model is eq. (4) of the paper, x ~ ρ N(d, τ²) + (1 − ρ) U(d_min, d_max), and the posterior is
+approximated by eq. (7), Beta(ρ | a, b) · N(d | μ, σ²) (Vogiatzis & Hernández, "Video-based, real-time multi-view
+stereo", Image and Vision Computing 2011, supplementary material; in the form of SVO, Forster et al. 2014, and
+REMODE, Pizzoli et al. 2014). Given a measurement x with variance τ² (eq. (8)), state (μ, σ², a, b) and the width
+z_range of the uniform component:
 
     s² = 1/(1/σ² + 1/τ²);  m = s²(μ/σ² + x/τ²)
     C1 = a/(a+b) · N(x; μ, σ² + τ²);  C2 = b/(a+b) · 1/z_range;  C1, C2 normalised to sum 1
@@ -27,6 +30,7 @@ import torch
 from torch import Tensor
 
 from frontend_eval import geometry, native
+from frontend_eval.frontend.backend import Backend, select_backend
 from frontend_eval.frontend.keyframe_prior import DepthState
 
 __all__ = ["search_range", "tau2_one_pixel", "update_posterior", "vogiatzis_update"]
@@ -50,7 +54,8 @@ def vogiatzis_update(
     min_sigma2: float = 1e-20,
     min_ab: float = 1e-6,
 ):
-    """Vogiatzis–Hernández / SVO Gaussian×Beta update (module docstring): all (B, H, W) -> (μ', σ'², a', b').
+    """Vogiatzis & Hernández 2011's Gaussian×Beta update of eq. (7) by one measurement of eq. (4) (the moment
+    matching of the module docstring): all (B, H, W) -> (μ', σ'², a', b').
 
     z_range: width of the uniform outlier range in inverse depth (1/m), a float or a tensor broadcastable to
     (B, H, W), > 0. Every pixel is updated; use update_posterior for a has_measurement mask.
@@ -93,6 +98,7 @@ def update_posterior(
     svo_failed_match_penalty: bool = False,
     min_sigma2: float = 1e-20,
     min_ab: float = 1e-6,
+    backend: Backend | None = None,
 ) -> DepthState:
     """Paper §IV "Posterior Update": vogiatzis_update where has_measurement, state unchanged elsewhere; all (B,H,W).
 
@@ -100,6 +106,8 @@ def update_posterior(
     non-finite x or τ², or τ² ≤ 0, count as no measurement). z_range: uniform outlier range width (1/m).
     svo_failed_match_penalty: SVO's b += 1 for a failed match, on ``failed_match`` (bool (B,H,W)) pixels without a
     measurement, or on every pixel without one when failed_match is None. Off by default (the paper does not say).
+    backend (default: select_backend(device of the state)): where its kernels apply (float32 CPU tensors and a
+    float z_range), the same update runs in one native pass (native.posterior).
     """
     shape = state.mu.shape
     for name, t in (("x", x), ("tau2", tau2), ("has_measurement", has_measurement)):
@@ -107,8 +115,9 @@ def update_posterior(
             raise ValueError(f"update_posterior: {name} has shape {tuple(t.shape)}, expected {tuple(shape)}")
     x = x.to(state.mu.dtype)
     tau2 = tau2.to(state.mu.dtype)
-    if isinstance(z_range, (int, float)) and native.usable(state.mu, state.sigma2, state.alpha, state.beta, x, tau2):
-        # the same update in one pass
+    backend = backend or select_backend(state.mu.device)
+    if isinstance(z_range, (int, float)) and backend.kernels_apply(state.mu, state.sigma2, state.alpha, state.beta, x,
+                                                                   tau2):
         out = native.posterior(state.mu, state.sigma2, state.alpha, state.beta, x, tau2, has_measurement.bool(),
                                None if failed_match is None else failed_match.bool(), z_range,
                                svo_failed_match_penalty, min_sigma2, min_ab)
@@ -128,7 +137,8 @@ def update_posterior(
 
 
 def search_range(mu: Tensor, sigma: Tensor, min_inv_depth: float, n_sigma: float = 2.0):
-    """Paper §IV "Discrete Depth Search" range μ ± 2σ, clamped to ≥ min_inv_depth: (B,H,W) -> (lo, hi), hi ≥ lo."""
+    """Paper §IV "Discrete Depth Search" range μ ± 2σ (δd of eq. (8) is its width), clamped to ≥ min_inv_depth:
+    (B,H,W) -> (lo, hi), hi ≥ lo."""
     lo = (mu - n_sigma * sigma).clamp_min(min_inv_depth)
     hi = torch.maximum(mu + n_sigma * sigma, lo)
     return lo, hi
@@ -144,12 +154,16 @@ def tau2_one_pixel(
     n_sigma: float = 2.0,
     min_parallax_px: float = 1e-6,
     tau2_max: float = 1e8,
+    backend: Backend | None = None,
 ) -> Tensor:
-    """Paper eq. τ² = (δd/δλ)²·τ_λ² (LSD-SLAM): (B,H,W) μ, σ (1/m), T_f_kf (B,4,4), K (B,3,3) -> τ² (B,H,W).
+    """Eq. (8) of the paper, τ² = (δd/δλ)²·τ_λ²: one pixel of matching error along the epipolar line (REMODE) taken
+    to inverse depth by a numerical Jacobian (LSD-SLAM, Engel et al. 2013): (B,H,W) μ, σ (1/m), T_f_kf (B,4,4),
+    K (B,3,3) -> τ² (B,H,W).
 
     δd = hi − lo of the search range (4σ unless clamped at min_inv_depth); δλ = pixel distance in the current frame
     between the projections of the keyframe pixel at inverse depths lo and hi (a numerical Jacobian of the
     projection). Where δλ < min_parallax_px (no parallax), or an end lies behind the camera, τ² = tau2_max.
+    backend (default: select_backend(device of μ)): where its kernels apply, the same arithmetic in one native pass.
     """
     if mu.dim() != 3 or sigma.shape != mu.shape:
         raise ValueError(
@@ -158,7 +172,7 @@ def tau2_one_pixel(
     lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
     B, H, W = mu.shape
     P, kt = geometry.projected_rays(T_f_kf.to(mu.dtype), K.to(mu.dtype), H, W)  # pixel q(ρ) = P + ρ Kt
-    if native.usable(lo, hi, P, kt):  # the same arithmetic in one pass
+    if (backend or select_backend(mu.device)).kernels_apply(lo, hi, P, kt):
         return native.tau2(lo, hi, P, kt, tau_lambda_px, min_parallax_px, tau2_max)
     q_lo = torch.addcmul(P, kt, lo[:, None])
     q_hi = torch.addcmul(P, kt, hi[:, None])

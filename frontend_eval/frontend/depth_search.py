@@ -1,4 +1,4 @@
-"""Discrete depth search (paper §IV "Discrete Depth Search", eq. 8), batched torch, inverse depth.
+"""Discrete depth search (paper §IV "Discrete Depth Search", eq. 6), batched torch, inverse depth.
 
 For every keyframe pixel p the 3×3 patch ω around p is projected into the current frame with the estimated pose
 T_f_kf at a few candidate inverse depths, I_f is sampled bilinearly, and the candidate maximising the NCC between
@@ -14,7 +14,7 @@ candidate k is one full-image warp of I_f, and the patch of p is the 3×3 neighb
 ``patch_depth="centre"`` is the alternative (a fronto-parallel patch: all nine pixels at the centre's candidate).
 
 NCC: ``zero_mean=True`` (default) uses the mean-subtracted NCC of REMODE/SVO, for which the 0.5 threshold is meant;
-``zero_mean=False`` is eq. 8 exactly as printed (no mean subtraction — there I'_kf's offset b matters and scores of
+``zero_mean=False`` is eq. (6) exactly as printed (no mean subtraction — there I'_kf's offset b matters and scores of
 positive images sit near 1, so a threshold near 0.9+ is needed). For the zero-mean NCC, a > 0 and b have no effect.
 """
 
@@ -27,8 +27,10 @@ import torch
 from torch import Tensor
 
 from frontend_eval import geometry, native
+from frontend_eval.frontend.backend import Backend, select_backend
+from frontend_eval.frontend.chunking import chunk_size
 from frontend_eval.frontend.depth_filter import search_range, tau2_one_pixel
-from frontend_eval.frontend.tracking import chunk_size as _chunk
+from frontend_eval.frontend.params import PatchDepth
 
 __all__ = ["DepthSearchResult", "candidate_inv_depths", "discrete_depth_search", "discrete_depth_search_reference"]
 
@@ -72,7 +74,8 @@ def _warp(I_f: Tensor, X_kf: Tensor, T_f_kf: Tensor, K: Tensor):
 
 
 def _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean: bool, var_floor: float) -> Tensor:
-    """NCC of two 9-sample patches from their sums (eq. 8; mean-subtracted if zero_mean): (B,H,W) each -> (B,H,W)."""
+    """NCC of eq. (6) for two 9-sample patches from their sums (mean-subtracted if zero_mean, as REMODE):
+    (B,H,W) each -> (B,H,W)."""
     if zero_mean:
         cov = s_ab - s_a * s_b / _N_PATCH
         va = (s_aa - s_a * s_a / _N_PATCH).clamp_min(var_floor)
@@ -81,7 +84,7 @@ def _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean: bool, var_floor: float) -> Tenso
     return s_ab / torch.sqrt(s_aa * s_bb).clamp_min(torch.finfo(s_a.dtype).tiny)
 
 
-def _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth: str, n_samples: int):
+def _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples: int):
     """Validate the search inputs (ValueError) and bring them to μ's dtype: -> (I_kf, I_f, T, K, a·I_kf + b)."""
     if I_kf.dim() != 3 or I_f.shape[0] != I_kf.shape[0] or I_f.dim() != 3:
         raise ValueError(
@@ -92,8 +95,6 @@ def _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth: str, n_samples:
             f"discrete_depth_search: mu {tuple(mu.shape)}, sigma {tuple(sigma.shape)} "
             f"must match I_kf {tuple(I_kf.shape)}"
         )
-    if patch_depth not in ("per_pixel", "centre"):
-        raise ValueError(f"discrete_depth_search: patch_depth must be 'per_pixel' or 'centre', got {patch_depth!r}")
     if n_samples < 2:
         raise ValueError(f"discrete_depth_search: n_samples must be >= 2, got {n_samples}")
     dtype, dev = mu.dtype, mu.device
@@ -117,23 +118,26 @@ def discrete_depth_search_reference(
     ncc_threshold: float = 0.5,
     min_patch_std: float = 0.01,
     zero_mean: bool = True,
-    patch_depth: str = "per_pixel",
+    patch_depth: PatchDepth | str = PatchDepth.PER_PIXEL,
     require_full_range: bool = False,
     tau_lambda_px: float = 1.0,
     n_sigma: float = 2.0,
+    backend: Backend | None = None,
 ) -> DepthSearchResult:
     """Reference implementation of discrete_depth_search (one warp and nine shifted copies per candidate; both
     patch_depth modes). Slow but plain; the fast path is checked against it.
 
-    Paper eq. 8 by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
+    Paper eq. (6) by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
     T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W).
 
     No measurement where: the keyframe patch leaves the keyframe image; its std (of I_kf, intensity units) is below
     min_patch_std; no candidate has all nine projections inside I_f and in front of the camera (with
     require_full_range, where any candidate fails that); or the best NCC is below ncc_threshold.
     Cost: n_samples full-image warps (×9 for patch_depth="centre"); memory O(B·H·W), independent of n_samples.
+    τ² comes from tau2_one_pixel (on ``backend``, default select_backend(device of μ)).
     """
-    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth, n_samples)
+    patch_depth = PatchDepth.parse(patch_depth, "discrete_depth_search: patch_depth")
+    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples)
     dtype, dev = mu.dtype, mu.device
     B, H, W = mu.shape
 
@@ -151,7 +155,7 @@ def discrete_depth_search_reference(
 
     lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
     rho = candidate_inv_depths(lo, hi, n_samples)  # (n, B, H, W)
-    if patch_depth == "centre":
+    if patch_depth == PatchDepth.CENTRE:
         Kinv = torch.linalg.inv(Km)
         ray_off = {(dy, dx): (Kinv[:, :, 0] * dx + Kinv[:, :, 1] * dy).view(B, 1, 1, 3) for dy, dx in _OFFSETS}
 
@@ -161,7 +165,7 @@ def discrete_depth_search_reference(
     for k in range(n_samples):
         rho_k = rho[k]
         X = geometry.backproject(rho_k, Km)
-        if patch_depth == "per_pixel":
+        if patch_depth == PatchDepth.PER_PIXEL:
             warped, valid = _warp(I_f, X, T, Km)
             f_patch = [(_shift(warped, dy, dx, 0.0), _shift(valid, dy, dx, False)) for dy, dx in _OFFSETS]
         else:
@@ -183,9 +187,8 @@ def discrete_depth_search_reference(
     has = any_valid & textured & border & (best >= ncc_threshold)
     if require_full_range:
         has &= all_valid
-    tau2 = tau2_one_pixel(
-        mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma
-    )
+    tau2 = tau2_one_pixel(mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma,
+                          backend=backend)
     measurement = torch.where(has, best_rho, mu)
     best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
     failed_match = any_valid & textured & border & (best < ncc_threshold)
@@ -280,13 +283,14 @@ def discrete_depth_search(
     ncc_threshold: float = 0.5,
     min_patch_std: float = 0.01,
     zero_mean: bool = True,
-    patch_depth: str = "per_pixel",
+    patch_depth: PatchDepth | str = PatchDepth.PER_PIXEL,
     require_full_range: bool = False,
     tau_lambda_px: float = 1.0,
     n_sigma: float = 2.0,
     cpu_chunk_pixels: int = 65536,
+    backend: Backend | None = None,
 ) -> DepthSearchResult:
-    """Paper eq. 8 by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
+    """Paper eq. (6) by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
     T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W).
     On the CPU the batch runs in pieces of about cpu_chunk_pixels pixels (0: all at once).
 
@@ -300,30 +304,34 @@ def discrete_depth_search(
     are sampled in one call (the ones channel is 1 exactly where the 2x2 support lies inside I_f; points behind
     the camera are sent off-image), and the five patch sums come from separable 3x3 box sums on the interior.
     patch_depth="centre" runs the reference path (nine warps a candidate).
+    backend (default: select_backend(device of μ)): where its kernels apply, the whole search (and τ²) runs in one
+    native pass per element (native.depth_search), the CPU fast path of the torch code below.
     """
+    patch_depth = PatchDepth.parse(patch_depth, "discrete_depth_search: patch_depth")
+    backend = backend or select_backend(mu.device)
     B, H, W = mu.shape
-    c = _chunk(B, H * W, mu.device, cpu_chunk_pixels)
-    if c < B and not native.usable(mu):  # cache-sized pieces of the batch for the torch path (the same numbers)
+    c = chunk_size(B, H * W, mu.device, cpu_chunk_pixels)
+    if c < B and not backend.kernels_apply(mu):  # cache-sized pieces of the batch for the torch path (same numbers)
         def part(x, s):
             return x[s : s + c] if torch.is_tensor(x) and x.dim() > 0 else x
 
         pieces = [discrete_depth_search(
             I_kf[s : s + c], I_f[s : s + c], mu[s : s + c], sigma[s : s + c], T_f_kf[s : s + c], K[s : s + c],
             part(a, s), part(b, s), n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean, patch_depth,
-            require_full_range, tau_lambda_px, n_sigma, cpu_chunk_pixels=0) for s in range(0, B, c)]
+            require_full_range, tau_lambda_px, n_sigma, cpu_chunk_pixels=0, backend=backend) for s in range(0, B, c)]
         return DepthSearchResult(*(torch.cat(x) for x in zip(*pieces)))
-    if patch_depth == "centre":
+    if patch_depth == PatchDepth.CENTRE:
         return discrete_depth_search_reference(
             I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean,
-            patch_depth, require_full_range, tau_lambda_px, n_sigma)
-    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, patch_depth, n_samples)
+            patch_depth, require_full_range, tau_lambda_px, n_sigma, backend)
+    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples)
     dtype, dev = mu.dtype, mu.device
     B, H, W = mu.shape
     if H < 3 or W < 3:
         raise ValueError(f"discrete_depth_search: images of {H}x{W} have no interior pixel")
     var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
     full_support = _N_PATCH - 1e-4  # all nine samples with their whole 2x2 support inside I_f
-    if native.usable(I_kf, I_f, mu, sigma):  # everything below in one pass per element
+    if backend.kernels_apply(I_kf, I_f, mu, sigma):  # everything below in one pass per element
         ab = np.stack([np.broadcast_to(np.asarray(torch.as_tensor(x, dtype=torch.float64).cpu()), (B,))
                        for x in (a, b)], 1)
         Mg, ktg = _ray_maps(T, Km, _grid_normaliser(H, W))
@@ -366,9 +374,8 @@ def discrete_depth_search(
     has = any_valid & textured & (best >= ncc_threshold)
     if all_valid is not None:
         has &= all_valid
-    tau2 = tau2_one_pixel(
-        mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma
-    )
+    tau2 = tau2_one_pixel(mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma,
+                          backend=backend)
     rho_full = mu.clone()
     rho_full[:, 1:-1, 1:-1] = best_rho
     measurement = torch.where(has, rho_full, mu)

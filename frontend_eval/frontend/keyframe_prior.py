@@ -1,7 +1,8 @@
 """Keyframe insertion prior (Zhang & Leonard 2021, §IV "Keyframe Insertion"), batched torch, inverse depth.
 
-The per-pixel probability model is a Gaussian on the (inverse) depth times a Beta on the inlier probability ρ:
-``q(d, ρ) = Beta(ρ | α, β) · N(d | μ, σ²)``. At insertion the CNN gives μ0 (predicted inverse depth) and the outlier
+The per-pixel probability model is a Gaussian on the (inverse) depth times a Beta on the inlier probability ρ,
+eq. (7) of the paper, ``q(d, ρ) = Beta(ρ | α, β) · N(d | μ, σ²)`` (Vogiatzis & Hernández 2011), the posterior of the
+measurement model of eq. (4). At insertion the CNN gives μ0 (predicted inverse depth) and the outlier
 mask m ∈ [0, 1] (expected inlier probability); σ0 = sigma0_ratio · μ0 and α0 / (α0 + β0) = m with α0 + β0 a tuning
 constant (``alpha0_plus_beta0``) that sets the Beta's variance.
 """

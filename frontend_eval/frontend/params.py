@@ -4,8 +4,96 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ..validation import check_number
-from .tracking import TrackingParams
+import numpy as np
+
+from ..predictors.base import InvalidPrediction
+from ..validation import Choice, check_number
+
+__all__ = ["DepthSearchParams", "FrontendParams", "KeyframeParams", "PatchDepth", "PosteriorParams",
+           "SemanticParams", "Solver", "TrackingParams", "check_iterations"]
+
+
+class Solver(Choice):
+    """The step of the alignment's iterations: Gauss-Newton, or Levenberg-Marquardt with DSO's λ schedule."""
+
+    GN = "gn"
+    LM = "lm"
+
+
+class PatchDepth(Choice):
+    """How the depth search places the 3x3 patch at a candidate: every pixel at the same step of its own range
+    μ ± 2σ (the paper's "entire patch discretized together"), or all nine at the centre's candidate."""
+
+    PER_PIXEL = "per_pixel"
+    CENTRE = "centre"
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    """Direct image alignment, eq. (5) (paper §IV "Pose Estimation"; defaults after DSO and LSD-SLAM)."""
+
+    pyramid_levels: int = 4  # number of pyramid levels (level 0 = full resolution), -
+    iterations: tuple[int, ...] = (20, 20, 15, 10)  # max iterations per level, coarse -> fine, one per level, -
+    huber_delta: float = 9.0 / 255.0  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
+    w_affine: float = 1e-4  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
+    solver: Solver = Solver.GN  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
+    lm_lambda0: float = 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
+    min_valid_ratio: float = 0.1  # fail below this |V| / (#pixels with valid depth) at level 0, fraction
+    step_tol: float = 1e-4  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
+    rel_cost_tol: float = 1e-4  # converged when an accepted step lowers the cost by less than this fraction
+    min_z: float = 1e-3  # points closer than this in front of the current camera are excluded, depth units (m)
+    max_translation_jump: float = 0.5  # fail if |t - t_init| exceeds this times the keyframe median depth, -
+    max_rotation_jump_deg: float = 30.0  # fail if the rotation moves further than this from the guess, degrees
+    max_cost_increase: float = 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
+    accumulate_float64: bool = False  # form J^T W J in float64 (else float32 row sums, added up in float64), -
+    multistart_levels: int = 1  # coarsest levels on which extra initial guesses are aligned before picking one, -
+    cpu_chunk_pixels: int = 65536  # on the CPU, align at most this many pixels (batch x level) at a time, so the
+    #                                working set stays in cache (0: the whole batch at once), pixels
+    min_affine_gain: float = 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
+    max_affine_gain: float = 4.0  # fail if the affine gain a ends above this, -
+    min_image_std: float = 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
+
+    def __post_init__(self):
+        """ValueError naming the field when a value is outside its range (inf allowed on the 'fail if above' bounds)."""
+        check_number("pyramid_levels", self.pyramid_levels, ge=1, integer=True)
+        object.__setattr__(self, "iterations", check_iterations(self.iterations, self.pyramid_levels))
+        check_number("huber_delta", self.huber_delta, gt=0)
+        check_number("w_affine", self.w_affine, ge=0)
+        object.__setattr__(self, "solver", Solver.parse(self.solver, "solver"))
+        check_number("lm_lambda0", self.lm_lambda0, gt=0)
+        check_number("min_valid_ratio", self.min_valid_ratio, ge=0, le=1)
+        check_number("step_tol", self.step_tol, gt=0)
+        check_number("rel_cost_tol", self.rel_cost_tol, gt=0)
+        check_number("min_z", self.min_z, gt=0)
+        check_number("max_translation_jump", self.max_translation_jump, gt=0, finite=False)
+        check_number("max_rotation_jump_deg", self.max_rotation_jump_deg, gt=0, finite=False)
+        check_number("max_cost_increase", self.max_cost_increase, ge=0, finite=False)
+        if not isinstance(self.accumulate_float64, (bool, np.bool_)):
+            raise ValueError(f"accumulate_float64 must be true or false, got {self.accumulate_float64!r}")
+        check_number("multistart_levels", self.multistart_levels, ge=0, integer=True)
+        check_number("cpu_chunk_pixels", self.cpu_chunk_pixels, ge=0, integer=True)
+        check_number("min_affine_gain", self.min_affine_gain, ge=0)
+        check_number("max_affine_gain", self.max_affine_gain, gt=0, finite=False)
+        if not self.min_affine_gain < self.max_affine_gain:
+            raise ValueError(f"min_affine_gain ({self.min_affine_gain:g}) must be below max_affine_gain "
+                             f"({self.max_affine_gain:g})")
+        check_number("min_image_std", self.min_image_std, ge=0)
+
+
+def check_iterations(iterations, levels: int) -> tuple[int, ...]:
+    """``iterations`` as a tuple of ints, one per pyramid level, each >= 0 and at least one > 0; else ValueError."""
+    if isinstance(iterations, (str, bytes)) or not hasattr(iterations, "__len__"):
+        raise ValueError(f"iterations must be a list of {levels} integers (one per pyramid level), got {iterations!r}")
+    its = tuple(iterations)
+    if len(its) != levels:
+        raise ValueError(f"iterations needs one entry per level ({levels}), got {its}")
+    bad = [v for v in its if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 0]
+    if bad:
+        raise ValueError(f"iterations must be integers >= 0 (max iterations per level, coarse -> fine), got {its}: "
+                         f"{bad[0]!r} is not")
+    if not any(v > 0 for v in its):
+        raise ValueError(f"iterations must have at least one level with > 0 iterations, got {its}")
+    return tuple(int(v) for v in its)
 
 
 @dataclass(frozen=True)
@@ -35,8 +123,9 @@ class DepthSearchParams:
     n_sigma: float = 2.0  # half-width of the search range in sigma, -
     ncc_threshold: float = 0.5  # best NCC below this gives no measurement (REMODE: 0.5), -
     min_patch_std: float = 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no measurement, [0,1]
-    patch_depth: str = "per_pixel"  # 'per_pixel': every patch pixel takes the same step of its own range (the paper's
-    #                                 "whole patch discretised together"); 'centre': the centre's depth (9x slower), -
+    patch_depth: PatchDepth = PatchDepth.PER_PIXEL  # 'per_pixel': every patch pixel takes the same step of its own
+    #                                 range (the paper's "whole patch discretised together"); 'centre': the centre's
+    #                                 depth (9x slower), -
     min_inv_depth: float = 1e-3  # lower clamp of the search range, 1/m
     tau_lambda_px: float = 1.0  # tau_lambda: assumed one-pixel matching std along the epipolar line, px
     cpu_chunk_pixels: int = 65536  # on the CPU, search at most this many pixels (batch x image) at a time (cache), px
@@ -47,8 +136,7 @@ class DepthSearchParams:
         check_number("n_sigma", self.n_sigma, gt=0)
         check_number("ncc_threshold", self.ncc_threshold, ge=-1, le=1)
         check_number("min_patch_std", self.min_patch_std, ge=0)
-        if self.patch_depth not in ("centre", "per_pixel"):
-            raise ValueError(f"patch_depth must be 'centre' or 'per_pixel', got {self.patch_depth!r}")
+        object.__setattr__(self, "patch_depth", PatchDepth.parse(self.patch_depth, "patch_depth"))
         check_number("min_inv_depth", self.min_inv_depth, gt=0)
         check_number("tau_lambda_px", self.tau_lambda_px, gt=0)
         check_number("cpu_chunk_pixels", self.cpu_chunk_pixels, ge=0, integer=True)
@@ -56,7 +144,7 @@ class DepthSearchParams:
 
 @dataclass(frozen=True)
 class PosteriorParams:
-    """Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernandez)."""
+    """Gaussian x Beta posterior update (paper §IV-D, Vogiatzis & Hernández 2011)."""
 
     inv_depth_range: float = 2.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: float = 1e-12  # floor of the posterior variance, (1/m)^2
@@ -93,7 +181,8 @@ class FrontendParams:
     depth_search: DepthSearchParams = field(default_factory=DepthSearchParams)
     posterior: PosteriorParams = field(default_factory=PosteriorParams)
     semantics: SemanticParams = field(default_factory=SemanticParams)
-    invalid_prediction: str = "error"  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -
+    invalid_prediction: InvalidPrediction = InvalidPrediction.ERROR  # NaN/inf/<=0 inverse depth or mask outside
+    #                                 [0,1]: 'error' or 'mask' (counted), -
 
     def __post_init__(self):
         """ValueError naming the field when a value is outside its range."""
@@ -103,5 +192,5 @@ class FrontendParams:
             raise ValueError(f"initial_forward_guesses must be a list of numbers, got {self.initial_forward_guesses!r}")
         for i, g in enumerate(self.initial_forward_guesses):
             check_number(f"initial_forward_guesses[{i}]", g, gt=0)
-        if self.invalid_prediction not in ("error", "mask"):
-            raise ValueError(f"invalid_prediction must be 'error' or 'mask', got {self.invalid_prediction!r}")
+        object.__setattr__(self, "invalid_prediction",
+                           InvalidPrediction.parse(self.invalid_prediction, "invalid_prediction"))

@@ -3,17 +3,20 @@
 The class probabilities of the last keyframe's pixels with a high inlier probability are forward-projected with
 their latest inverse depth μ and the relative pose onto the new keyframe (nearest pixel, nearest depth wins), then
 fused with the new softmax prediction by SemanticFusion's normalised product
-P(c | I_0..j) = P(c | I_0..j−1) · P(O = c | I_j) / Z (reset to uniform where Z ≤ 1e-5).
+P(c | I_0..j) = P(c | I_0..j−1) · P(O = c | I_j) / Z (reset to uniform where Z ≤ 1e-5). A keyframe's labels
+(its semantically segmented image S_j of Algorithm 1) are the argmax of its class probabilities.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from frontend_eval import geometry
+from .. import geometry, native
+from .backend import Backend
 
-__all__ = ["fuse_class_probs", "propagate_class_probs"]
+__all__ = ["class_labels", "fuse_class_probs", "propagate_and_fuse", "propagate_class_probs"]
 
 
 def fuse_class_probs(
@@ -94,3 +97,28 @@ def propagate_class_probs(
     hit = winner >= 0
     out[hit] = flat_probs[winner[hit]]
     return out.view(B, H, W, C).permute(0, 3, 1, 2).contiguous(), has_prior
+
+
+def propagate_and_fuse(
+    probs_kf: Tensor,
+    mu_kf: Tensor,
+    inlier_prob_kf: Tensor,
+    T_new_kf: Tensor,
+    K: Tensor,
+    probs_new: Tensor,
+    min_inlier_prob: float,
+) -> Tensor:
+    """Algorithm 1, "fuse the semantic class probabilities between the last keyframe and this keyframe": the last
+    keyframe's P(c | I_0..j−1) propagated onto the new one (propagate_class_probs), fused with its prediction
+    P(O = c | I_j) by eq. 10 (fuse_class_probs; the prediction alone where nothing landed): probs_kf, probs_new
+    (B,C,H,W), mu_kf, inlier_prob_kf (B,H,W), T_new_kf (B,4,4) last keyframe→new, K (B,3,3) -> (B,C,H,W)."""
+    prior, has_prior = propagate_class_probs(probs_kf, mu_kf, inlier_prob_kf, T_new_kf, K, min_inlier_prob)
+    return fuse_class_probs(prior, probs_new, has_prior)
+
+
+def class_labels(probs: Tensor, backend: Backend) -> np.ndarray:
+    """S_j: the first class of highest probability per pixel of class probabilities (C,H,W) -> uint8 (H,W) numpy."""
+    if backend.kernels_apply(probs):
+        return native.argmax_classes(probs)
+    # max(0).indices: the first maximal class like argmax(0), ~5x faster over the class dimension on the CPU
+    return probs.max(0).indices.to(torch.uint8).cpu().numpy()

@@ -12,15 +12,20 @@ from ..validation import unique_names
 @dataclass(frozen=True)
 class Setting:
     """One ablation: O.M. = the CNN mask is the Beta prior mean (else all ones); P.U. = the Gaussian x Beta posterior
-    update runs (else depth and weights stay the prior); D.W. = tracking weights are alpha/(alpha+beta) (else uniform)."""
+    update runs (else depth and weights stay the prior); D.W. = tracking weights are alpha/(alpha+beta) (else
+    uniform)."""
 
-    name: str
+    name: str  # the short name of the command line, the unit keys and the setting column of snippets.csv
     outlier_mask: bool
     posterior_update: bool
     down_weighting: bool
-    label: str
+    label: str  # the paper's row label (Table I)
+
+    def __str__(self) -> str:
+        return self.name
 
 
+#: The five settings by short name, in the paper's row order (Table I).
 SETTINGS: dict[str, Setting] = {
     s.name: s
     for s in (

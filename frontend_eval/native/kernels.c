@@ -1,15 +1,20 @@
-/* CPU kernels of the front-end's steps (compiled on first use by frontend_eval/native/__init__.py): the alignment
+/* CPU kernels of the front-end's steps, compiled on first use by frontend_eval/native/build.py: the alignment
    pyramid (fe_pyramid), one evaluation of the alignment at a level (fe_track_level) and the whole coarse-to-fine
    Gauss-Newton / LM controller built on it (fe_align), the per-pixel depth search with tau^2 (fe_depth_search;
-   fe_tau2 alone), and the Gaussian x Beta posterior update (fe_posterior).
+   fe_tau2 alone), the Gaussian x Beta posterior update (fe_posterior) and the keyframe's class labels
+   (fe_argmax_classes). Their interface (prototypes and parameter structs) is kernels.h, included here so that the
+   compiler checks every definition against the declarations the Python side is compiled with.
 
    Each function is the equivalent of a chain of eager torch ops (and, for fe_align, of the Python controller) in
-   frontend_eval/frontend/; the torch code stays the reference (and the path on GPUs), and tests/test_native.py
-   checks the two agree.
+   frontend_eval/frontend/, named in each section; the torch code stays the reference (and the path on GPUs), and
+   tests/test_native.py checks the two agree. Each equation is one static function below, used by every kernel
+   that needs it.
 
    Threads: work is cut per batch element where there are enough elements (an element's numbers never depend on
    which thread ran it), else per row or per candidate; per-row float64 partial sums are added in row order and
    split candidates are merged in candidate order, so results do not depend on the thread count. */
+
+#include "kernels.h"
 
 #include <math.h>
 #include <pthread.h>
@@ -17,13 +22,28 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* The vectorised loops get an AVX2 clone beside the baseline one, picked when the library loads (function
+   multiversioning, dispatched by glibc's ifunc): the default build stays portable to every x86-64 CPU and runs at
+   -march=native speed on AVX2 ones. Both clones do the same float operations in the same order (no contraction
+   into fused multiply-adds: build.py compiles with -ffp-contract=off), so their numbers are identical. */
+#if defined(__x86_64__) && defined(__GLIBC__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+#define HOT __attribute__((target_clones("avx2", "default")))
+#endif
+#endif
+#ifndef HOT
+#define HOT
+#endif
+
 #define LANES 16
 /* max/min as select (vectorisable; fmaxf/fminf are libm calls without -ffast-math) */
 #define MAXF(a, b) ((a) > (b) ? (a) : (b))
 #define MINF(a, b) ((a) < (b) ? (a) : (b))
 
 /* ---------------------------------------------------------------------------------------------------------------
-   Direct image alignment at one pyramid level (tracking.py: _residuals, _sums, _normal_equations, _abs_error).
+   Direct image alignment at one pyramid level: fe_track_level mirrors frontend_eval.frontend.photometric's
+   warp_residuals, residual_sums, normal_equations and abs_error; the terms of eq. (5) of the paper (the cost of
+   eq. (1) with the projection of eq. (3), DSO's affine brightness a I_kf + b, Huber by IRLS as in DSO).
 
    Per pixel p with valid depth: Y = R X + t, (x, y) = Y_xy / max(z, min_z), u = fx x + s y + cx, v = fy y + cy;
    p is in V when z > min_z and 0 <= u <= W-1, 0 <= v <= H-1. I, fx dI/du, fy dI/dv of the current frame are
@@ -46,6 +66,22 @@ typedef struct {
     int row0, row1;
 } track_job;
 
+typedef struct {
+    float x, y, z, iz; /* Y = R X + t, and 1 / max(z, min_z) */
+} cam_point;
+
+/* Eq. (3) of the paper before K: the keyframe point X in the current camera, Y = R X + t (T the rows 0..2 of the
+   4x4 as float), and 1 / max(z, min_z) (photometric.warp_residuals). */
+static inline cam_point transform_point(const float T[12], float X0, float X1, float X2, float min_z)
+{
+    cam_point c;
+    c.x = T[0] * X0 + T[1] * X1 + T[2] * X2 + T[3];
+    c.y = T[4] * X0 + T[5] * X1 + T[6] * X2 + T[7];
+    c.z = T[8] * X0 + T[9] * X1 + T[10] * X2 + T[11];
+    c.iz = 1.f / MAXF(c.z, min_z);
+    return c;
+}
+
 /* Bilinear taps at precomputed corners: out_c[j] = Σ w S_c[p], c = 0..nc-1. Kept scalar: AVX gathers are slower
    than plain loads on current Intel cores (microcode mitigations), and the rest of the row is vectorised. */
 __attribute__((noinline, optimize("no-tree-vectorize"))) static void bilinear_taps(
@@ -66,7 +102,7 @@ __attribute__((noinline, optimize("no-tree-vectorize"))) static void bilinear_ta
 /* Per row: stage 1 (vectorised) projects the points, stage 2 (scalar) samples I, fx dI/du, fy dI/dv, stage 3
    (vectorised) forms j (9 rows), the weight and the three sums' terms of every pixel in row buffers, and stage 4
    adds them up in LANES independent float partial sums per entry, then in float64. */
-static void track_rows(const track_args *A, int row0, int row1)
+HOT static void track_rows(const track_args *A, int row0, int row1)
 {
     const int H = A->H, W = A->W, N = H * W;
     const int Wp = (W + LANES - 1) / LANES * LANES;
@@ -96,9 +132,9 @@ static void track_rows(const track_args *A, int row0, int row1)
             continue;
         }
         const double *T = A->T + 12 * b, *cam = A->cam + 5 * b;
-        const float r00 = (float)T[0], r01 = (float)T[1], r02 = (float)T[2], t0 = (float)T[3];
-        const float r10 = (float)T[4], r11 = (float)T[5], r12 = (float)T[6], t1 = (float)T[7];
-        const float r20 = (float)T[8], r21 = (float)T[9], r22 = (float)T[10], t2 = (float)T[11];
+        float Tf[12];
+        for (int k = 0; k < 12; ++k)
+            Tf[k] = (float)T[k];
         const float fx = (float)cam[0], s = (float)cam[1], cx = (float)cam[2], fy = (float)cam[3], cy = (float)cam[4];
         const float skew = s / fx;
         const float ga = (float)A->ab[2 * b], gb = (float)A->ab[2 * b + 1];
@@ -112,10 +148,8 @@ static void track_rows(const track_args *A, int row0, int row1)
         const float *restrict S0 = A->I_stack + (size_t)3 * N * b;
 #pragma GCC ivdep
         for (int j = 0; j < W; ++j) { /* stage 1 */
-            const float x = r00 * X0[j] + r01 * X1[j] + r02 * X2[j] + t0;
-            const float y = r10 * X0[j] + r11 * X1[j] + r12 * X2[j] + t1;
-            const float z = r20 * X0[j] + r21 * X1[j] + r22 * X2[j] + t2;
-            const float iz = 1.f / MAXF(z, min_z), xn = x * iz, yn = y * iz;
+            const cam_point c = transform_point(Tf, X0[j], X1[j], X2[j], min_z);
+            const float z = c.z, xn = c.x * c.iz, yn = c.y * c.iz;
             const float u = fx * xn + s * yn + cx, v = fy * yn + cy;
             const float valid = (float)((ok[j] != 0.f) & (z > min_z) & (u >= 0.f) & (u <= umax) & (v >= 0.f) & (v <= vmax));
             const float uc = MINF(u > 0.f ? u : 0.f, umax), vc = MINF(v > 0.f ? v : 0.f, vmax); /* NaN -> 0 */
@@ -139,12 +173,10 @@ static void track_rows(const track_args *A, int row0, int row1)
             om[j] = wv / MAXF(ar, delta);
         }
         if (normal) {
-    #pragma GCC ivdep
-        for (int j = 0; j < W; ++j) { /* stage 3': the Jacobian */
-                const float x = r00 * X0[j] + r01 * X1[j] + r02 * X2[j] + t0;
-                const float y = r10 * X0[j] + r11 * X1[j] + r12 * X2[j] + t1;
-                const float z = r20 * X0[j] + r21 * X1[j] + r22 * X2[j] + t2;
-                const float iz = 1.f / MAXF(z, min_z), xn = x * iz, yn = y * iz;
+#pragma GCC ivdep
+            for (int j = 0; j < W; ++j) { /* stage 3': the Jacobian */
+                const cam_point c = transform_point(Tf, X0[j], X1[j], X2[j], min_z);
+                const float x = c.x, y = c.y, z = c.z, iz = c.iz, xn = x * iz, yn = y * iz;
                 const float gx = smp[Wp + j], gy = smp[2 * (size_t)Wp + j];
                 const float a0 = gx * iz, a1 = (gy + gx * skew) * iz;
                 const float a2 = -(a0 * xn + a1 * yn);
@@ -248,39 +280,92 @@ static void track_set_range(void *job, int row0, int row1)
     ((track_job *)job)->row1 = row1;
 }
 
-/* Returns 0, or -1 when the row buffer cannot be allocated. out: (B, 48) as the rows, summed over each image;
-   active (B,) or NULL. */
+/* An image's 48 sums from its H rows' partial sums, added in row order (so fe_track_level and fe_align's
+   evaluations give the same sums). */
+static void sum_rows(const double *rows, int H, double out[48])
+{
+    memset(out, 0, 48 * sizeof(double));
+    for (int i = 0; i < H; ++i)
+        for (int e = 0; e < 48; ++e)
+            out[e] += rows[(size_t)48 * i + e];
+}
+
+/* kernels.h. -1 when the row buffer cannot be allocated. */
 int fe_track_level(int B, int H, int W, const float *X, const float *I_kf, const float *Wt, const float *depth_ok,
-                   const float *I_stack, const double *cam, const double *T, const double *ab, double min_z,
-                   double delta, int want_normal, const unsigned char *active, int nthreads, double *out)
+                   const float *I_stack, const double *cam, const double *T, const double *ab,
+                   const fe_track_params *params, const unsigned char *active, int nthreads, double *out)
 {
     double *rows = (double *)malloc(sizeof(double) * 48 * (size_t)B * H);
     if (!rows)
         return -1;
-    track_args args = {B, H, W, X, I_kf, Wt, depth_ok, I_stack, cam, T, ab, min_z, delta, want_normal, active, rows};
+    track_args args = {B, H, W, X, I_kf, Wt, depth_ok, I_stack, cam, T, ab, params->min_z, params->delta,
+                       params->want_normal, active, rows};
     for (size_t k = 0; k < (size_t)48 * B * H; ++k)
         rows[k] = NAN; /* rows a thread could not compute (no memory) stay NaN */
     track_job jobs[64];
     for (int t = 0; t < 64; ++t)
         jobs[t].a = &args;
     parallel_rows(track_thread, jobs, sizeof(track_job), B * H, nthreads, track_set_range);
-    for (int b = 0; b < B; ++b) {
-        double *o = out + 48 * b;
-        memset(o, 0, 48 * sizeof(double));
-        for (int i = 0; i < H; ++i) {
-            const double *r = rows + (size_t)48 * (b * H + i);
-            for (int e = 0; e < 48; ++e)
-                o[e] += r[e];
-        }
-    }
+    for (int b = 0; b < B; ++b)
+        sum_rows(rows + (size_t)48 * H * b, H, out + 48 * (size_t)b);
     free(rows);
     return 0;
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   Discrete depth search, patch_depth = "per_pixel" (depth_search.py: discrete_depth_search), all of it per element:
-   the keyframe patch statistics and texture test, the search range, the candidate loop, the winner and its tests,
-   and tau^2 of one pixel of epipolar error (depth_filter.py: tau2_one_pixel).
+   tau^2 of one pixel of epipolar error: eq. (8) of the paper, tau^2 = (delta_d / delta_lambda)^2 tau_lambda^2
+   (LSD-SLAM's back-propagation of one pixel of matching error, Engel et al. 2013); fe_tau2 mirrors
+   frontend_eval.frontend.depth_filter.tau2_one_pixel, and fe_depth_search computes it for its measurements. */
+
+/* One pixel: its ray q(rho) = P + rho kt in pixels (times depth) projects at lo and hi to q_xy / q_z (q_z = 0: / 1),
+   delta_lambda is their distance and delta_d = hi - lo; where delta_lambda >= min_parallax, both q_z > 0 and
+   delta_lambda is finite, min((delta_d / delta_lambda)^2 tau_lambda^2, tau2_max), else tau2_max. */
+static inline float tau2_of(float P0, float P1, float P2, float k0, float k1, float k2, float lo, float hi,
+                            float tau_l2, float min_parallax, float tau2_max)
+{
+    const float zl = P2 + k2 * lo, zh = P2 + k2 * hi;
+    const float dl = zl != 0.f ? zl : 1.f, dh = zh != 0.f ? zh : 1.f;
+    const float dx = (P0 + k0 * hi) / dh - (P0 + k0 * lo) / dl;
+    const float dy = (P1 + k1 * hi) / dh - (P1 + k1 * lo) / dl;
+    const float ax = fabsf(dx), ay = fabsf(dy), m = ax > ay ? ax : ay;
+    const float ms = m > 0.f ? m : 1.f, rx = ax / ms, ry = ay / ms;
+    const float d_lambda = m * sqrtf(rx * rx + ry * ry); /* hypot without overflow */
+    const int ok = (d_lambda >= min_parallax) & (zl > 0.f) & (zh > 0.f) & (d_lambda - d_lambda == 0.f);
+    const float q = (hi - lo) / (ok ? d_lambda : 1.f);
+    const float t = q * q * tau_l2;
+    return ok ? (t < tau2_max ? t : tau2_max) : tau2_max;
+}
+
+HOT static void tau2_planes(int B, size_t N, const float *lo, const float *hi, const float *P, const float *kt,
+                            float tl2, float mp, float tmax, float *out)
+{
+    for (int b = 0; b < B; ++b) {
+        const float *restrict l = lo + N * b, *restrict h = hi + N * b;
+        const float *restrict P0 = P + 3 * N * b, *restrict P1 = P0 + N, *restrict P2 = P1 + N;
+        const float k0 = kt[3 * b], k1 = kt[3 * b + 1], k2 = kt[3 * b + 2];
+        float *restrict o = out + N * b;
+#pragma GCC ivdep
+        for (size_t p = 0; p < N; ++p)
+            o[p] = tau2_of(P0[p], P1[p], P2[p], k0, k1, k2, l[p], h[p], tl2, mp, tmax);
+    }
+}
+
+/* kernels.h. */
+int fe_tau2(int B, int H, int W, const float *lo, const float *hi, const float *P, const float *kt,
+            const fe_tau2_params *params, float *out)
+{
+    tau2_planes(B, (size_t)H * W, lo, hi, P, kt, (float)params->tau_lambda2, (float)params->min_parallax,
+                (float)params->tau2_max, out);
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   Discrete depth search, patch_depth = "per_pixel": fe_depth_search mirrors
+   frontend_eval.frontend.depth_search.discrete_depth_search (_prepare, _box3, _candidate_loop, _ncc; the search
+   range depth_filter.search_range) and depth_filter.tau2_one_pixel, all of it per element: the keyframe patch
+   statistics and texture test, the search range, the candidate loop, the winner and its tests, and tau^2
+   (tau2_of above). The score is the paper's NCC, eq. (6), over the 3x3 patch, or with zero_mean the
+   mean-subtracted NCC of REMODE (Pizzoli et al. 2014) and SVO.
 
    Keyframe side, on the interior pixels: A = a I_kf + b; 3x3 box sums (as depth_search._box3: the three columns
    added left to right, then the three rows top to bottom) of A, A^2, I_kf, I_kf^2; textured where the patch's
@@ -299,10 +384,8 @@ int fe_track_level(int B, int H, int W, const float *X, const float *I_kf, const
 
    Out per pixel (the one-pixel border has no measurement): measurement (the winner's rho where has, else mu), has
    (valid, textured, best >= ncc_threshold, and with require_full_range every candidate valid), best NCC (NaN where
-   none valid), tau^2 and failed_match (valid, textured, best below the threshold).
-   tau^2: q(rho) = Pp + rho ktp in pixels (times depth, Pp = Mp (u, v, 1)); the projections at lo and hi are
-   q_xy / q_z (q_z = 0: / 1), d_lambda their distance; where d_lambda >= min_parallax, both q_z > 0 and d_lambda
-   is finite, tau^2 = min(((hi - lo) / d_lambda)^2 tau_lambda^2, tau2_max), else tau2_max.
+   none valid), tau^2 (of the ray Mp (u, v, 1) + rho ktp in pixels, at lo and hi) and failed_match (valid,
+   textured, best below the threshold).
 
    Threads: with at least as many elements as threads each element runs in one thread; else (a single stream) the
    candidates of each element are split over the threads, each keeping its own best, merged in candidate order
@@ -328,6 +411,27 @@ typedef struct { /* one element's inputs of the candidate loop */
 enum { PREP_FLOATS = 10 }; /* per pixel: A, lo, span, hi, P (3), s_a9, inv_sd_a, textured */
 enum { CAND_FLOATS = 6 }; /* per pixel: ix, iy, w, support, w^2, w A */
 
+/* A row-major 3x3 float64 matrix as float. */
+static void mat3_float(const double *M, float m[9])
+{
+    for (int k = 0; k < 9; ++k)
+        m[k] = (float)M[k];
+}
+
+/* A pixel's ray origin P = M (u, v, 1) (depth_search._ray_maps: the rays q(rho) = M (u, v, 1) + rho kt). */
+static inline void ray_origin(const float M[9], float u, float v, float P[3])
+{
+    P[0] = M[0] * u + M[1] * v + M[2];
+    P[1] = M[3] * u + M[4] * v + M[5];
+    P[2] = M[6] * u + M[7] * v + M[8];
+}
+
+/* The sum of a plane over the 3x3 patch at columns j..j+2 of its rows r0, r1, r2, row by row, left to right. */
+static inline float sum3x3(const float *r0, const float *r1, const float *r2, int j)
+{
+    return r0[j] + r0[j + 1] + r0[j + 2] + r1[j] + r1[j + 1] + r1[j + 2] + r2[j] + r2[j + 1] + r2[j + 2];
+}
+
 __attribute__((noinline, optimize("no-tree-vectorize"))) static void sample_with_support(
     int n, const float *I, int H, int W, const float *ix, const float *iy, float *w, float *sup)
 {
@@ -349,7 +453,7 @@ __attribute__((noinline, optimize("no-tree-vectorize"))) static void sample_with
 }
 
 /* The keyframe side and the rays of element b into prep (PREP_FLOATS planes of N) and its cand_in. */
-static void dsearch_prepare(const dsearch_args *D, int b, float *prep, float *sq, cand_in *in)
+HOT static void dsearch_prepare(const dsearch_args *D, int b, float *prep, float *sq, cand_in *in)
 {
     const int H = D->H, W = D->W, h = H - 2, wi = W - 2;
     const size_t N = (size_t)H * W;
@@ -360,9 +464,8 @@ static void dsearch_prepare(const dsearch_args *D, int b, float *prep, float *sq
     const int w2 = W - 2; /* horizontal 3-sums of A, A^2, I_kf, I_kf^2 per row (depth_search._box3's order) */
     float *hA = sq, *hAA = sq + (size_t)H * w2, *hI = sq + 2 * (size_t)H * w2, *hII = sq + 3 * (size_t)H * w2;
     const float ga = (float)D->ab[2 * b], gb = (float)D->ab[2 * b + 1];
-    const double *M = D->Mg + 9 * b;
-    const float m00 = (float)M[0], m01 = (float)M[1], m02 = (float)M[2], m10 = (float)M[3], m11 = (float)M[4];
-    const float m12 = (float)M[5], m20 = (float)M[6], m21 = (float)M[7], m22 = (float)M[8];
+    float Mg[9];
+    mat3_float(D->Mg + 9 * b, Mg);
     const float nsig = D->n_sigma, mind = D->min_inv_depth;
     for (int i = 0; i < H; ++i) {
         const size_t r = (size_t)i * W;
@@ -377,9 +480,11 @@ static void dsearch_prepare(const dsearch_args *D, int b, float *prep, float *sq
             lo[p] = l;
             span[p] = hi - l;
             hip[p] = hi;
-            P0[p] = m00 * u + m01 * v + m02;
-            P1[p] = m10 * u + m11 * v + m12;
-            P2[p] = m20 * u + m21 * v + m22;
+            float P[3];
+            ray_origin(Mg, u, v, P);
+            P0[p] = P[0];
+            P1[p] = P[1];
+            P2[p] = P[2];
         }
         const float *a_ = A + r, *k_ = Ikf + r;
         float *o0 = hA + (size_t)i * w2, *o1 = hAA + (size_t)i * w2, *o2 = hI + (size_t)i * w2, *o3 = hII + (size_t)i * w2;
@@ -415,8 +520,8 @@ static void dsearch_prepare(const dsearch_args *D, int b, float *prep, float *sq
 }
 
 /* Candidates [k0, k1) of one element: best (first maximum), its k, and the lowest score per interior pixel. */
-static void dsearch_candidates(const dsearch_args *D, const cand_in *in, int k0c, int k1c, float *best, float *worst,
-                               int *best_k, float *buf)
+HOT static void dsearch_candidates(const dsearch_args *D, const cand_in *in, int k0c, int k1c, float *best,
+                                   float *worst, int *best_k, float *buf)
 {
     const int H = D->H, W = D->W, N = H * W, h = H - 2, wi = W - 2, n = D->n;
     float *restrict ix = buf, *restrict iy = buf + N, *restrict wv = buf + 2 * (size_t)N;
@@ -460,10 +565,8 @@ static void dsearch_candidates(const dsearch_args *D, const cand_in *in, int k0c
             int *restrict ko = best_k + (size_t)i * wi;
 #pragma GCC ivdep
             for (int j = 0; j < wi; ++j) {
-                const float sb = r0[j] + r0[j + 1] + r0[j + 2] + r1[j] + r1[j + 1] + r1[j + 2] + r2[j] + r2[j + 1] + r2[j + 2];
-                const float s1s = s0[j] + s0[j + 1] + s0[j + 2] + s1[j] + s1[j + 1] + s1[j + 2] + s2[j] + s2[j + 1] + s2[j + 2];
-                const float sbb = q0[j] + q0[j + 1] + q0[j + 2] + q1[j] + q1[j + 1] + q1[j + 2] + q2[j] + q2[j + 1] + q2[j + 2];
-                const float sab = a0[j] + a0[j + 1] + a0[j + 2] + a1[j] + a1[j + 1] + a1[j + 2] + a2[j] + a2[j + 1] + a2[j + 2];
+                const float sb = sum3x3(r0, r1, r2, j), s1s = sum3x3(s0, s1, s2, j);
+                const float sbb = sum3x3(q0, q1, q2, j), sab = sum3x3(a0, a1, a2, j);
                 const float cov = sab - zm * m9[j] * sb;
                 const float vraw = sbb - zm * sb * sb * (1.f / 9.f);
                 const float vb = vraw > vfloor ? vraw : vfloor;
@@ -479,8 +582,8 @@ static void dsearch_candidates(const dsearch_args *D, const cand_in *in, int k0c
 }
 
 /* The winner's tests, the outputs and tau^2 of element b. */
-static void dsearch_finish(const dsearch_args *D, int b, const float *prep, const float *best, const float *worst,
-                           const int *best_k)
+HOT static void dsearch_finish(const dsearch_args *D, int b, const float *prep, const float *best,
+                               const float *worst, const int *best_k)
 {
     const int H = D->H, W = D->W, h = H - 2, wi = W - 2, n = D->n;
     const size_t N = (size_t)H * W;
@@ -509,9 +612,9 @@ static void dsearch_finish(const dsearch_args *D, int b, const float *prep, cons
             has[p] = (unsigned char)ok;
             fail[p] = (unsigned char)(valid && textured && bs < thr);
         }
-    const double *M = D->Mp + 9 * b, *kt = D->ktp + 3 * b;
-    const float m00 = (float)M[0], m01 = (float)M[1], m02 = (float)M[2], m10 = (float)M[3], m11 = (float)M[4];
-    const float m12 = (float)M[5], m20 = (float)M[6], m21 = (float)M[7], m22 = (float)M[8];
+    float Mp[9];
+    mat3_float(D->Mp + 9 * b, Mp);
+    const double *kt = D->ktp + 3 * b;
     const float k0 = (float)kt[0], k1 = (float)kt[1], k2 = (float)kt[2];
     const float tl2 = D->tau_l2, mp = D->min_parallax, tmax = D->tau2_max;
     for (int i = 0; i < H; ++i) {
@@ -519,19 +622,9 @@ static void dsearch_finish(const dsearch_args *D, int b, const float *prep, cons
 #pragma GCC ivdep
         for (int j = 0; j < W; ++j) {
             const size_t p = (size_t)i * W + j;
-            const float u = (float)j, l = lo[p], hh = hip[p];
-            const float P0 = m00 * u + m01 * v + m02, P1 = m10 * u + m11 * v + m12, P2 = m20 * u + m21 * v + m22;
-            const float zl = P2 + k2 * l, zh = P2 + k2 * hh;
-            const float dl = zl != 0.f ? zl : 1.f, dh = zh != 0.f ? zh : 1.f;
-            const float dx = (P0 + k0 * hh) / dh - (P0 + k0 * l) / dl;
-            const float dy = (P1 + k1 * hh) / dh - (P1 + k1 * l) / dl;
-            const float ax = fabsf(dx), ay = fabsf(dy), m = ax > ay ? ax : ay;
-            const float ms = m > 0.f ? m : 1.f, rx = ax / ms, ry = ay / ms;
-            const float d_lambda = m * sqrtf(rx * rx + ry * ry); /* hypot without overflow */
-            const int ok = (d_lambda >= mp) & (zl > 0.f) & (zh > 0.f) & (d_lambda - d_lambda == 0.f);
-            const float qv = span[p] / (ok ? d_lambda : 1.f); /* hi - lo */
-            const float t = qv * qv * tl2;
-            t2[p] = ok ? (t < tmax ? t : tmax) : tmax;
+            float P[3];
+            ray_origin(Mp, (float)j, v, P);
+            t2[p] = tau2_of(P[0], P[1], P[2], k0, k1, k2, lo[p], hip[p], tl2, mp, tmax);
         }
     }
 }
@@ -633,21 +726,20 @@ done:
     return rc;
 }
 
-/* I_kf, I_f, mu, sigma (B,H,W) float32; ab (B,2); Mg, Mp (B,3,3) row-major; ktg, ktp (B,3), float64.
-   params: min_inv_depth, n_sigma, ncc_threshold, min_patch_std^2, var_floor, full_support, tau_lambda^2,
-   min_parallax, tau2_max. Out (B,H,W): measurement, best_ncc, tau2 float32; has, failed uint8 (pre-filled here:
-   an element no thread could get memory for keeps mu, NaN, no measurement). Returns 0, or -1 when no buffer could
-   be allocated. */
-int fe_depth_search(int B, int H, int W, int n_samples, const float *I_kf, const float *I_f, const float *mu,
-                    const float *sigma, const double *ab, const double *Mg, const double *ktg, const double *Mp,
-                    const double *ktp, int zero_mean, int require_full_range, const double *params, int nthreads,
-                    float *measurement, unsigned char *has, float *best_ncc, float *tau2, unsigned char *failed)
+/* kernels.h. The outputs are pre-filled here: an element no thread could get memory for keeps mu, NaN, tau2_max,
+   no measurement. -1 when no buffer could be allocated. */
+int fe_depth_search(int B, int H, int W, const float *I_kf, const float *I_f, const float *mu, const float *sigma,
+                    const double *ab, const double *Mg, const double *ktg, const double *Mp, const double *ktp,
+                    const fe_depth_search_params *params, int nthreads, float *measurement, unsigned char *has,
+                    float *best_ncc, float *tau2, unsigned char *failed)
 {
+    const fe_depth_search_params *P = params;
+    const int n_samples = P->n_samples;
     const size_t n_all = (size_t)B * H * W;
     for (size_t p = 0; p < n_all; ++p) {
         measurement[p] = mu[p];
         best_ncc[p] = NAN;
-        tau2[p] = (float)params[8];
+        tau2[p] = (float)P->tau2.tau2_max;
         has[p] = 0;
         failed[p] = 0;
     }
@@ -655,10 +747,11 @@ int fe_depth_search(int B, int H, int W, int n_samples, const float *I_kf, const
         nthreads = 1;
     if (nthreads > 64)
         nthreads = 64;
-    dsearch_args D = {B, H, W, n_samples, I_kf, I_f, mu, sigma, ab, Mg, ktg, Mp, ktp, zero_mean, require_full_range,
-                      (float)params[0], (float)params[1], (float)params[2], (float)params[3], (float)params[4],
-                      (float)params[5], (float)params[6], (float)params[7], (float)params[8], measurement, best_ncc,
-                      tau2, has, failed, 0, 1};
+    dsearch_args D = {B, H, W, n_samples, I_kf, I_f, mu, sigma, ab, Mg, ktg, Mp, ktp, P->zero_mean,
+                      P->require_full_range, (float)P->min_inv_depth, (float)P->n_sigma, (float)P->ncc_threshold,
+                      (float)P->min_patch_var, (float)P->var_floor, (float)P->full_support,
+                      (float)P->tau2.tau_lambda2, (float)P->tau2.min_parallax, (float)P->tau2.tau2_max,
+                      measurement, best_ncc, tau2, has, failed, 0, 1};
     if (B < nthreads && n_samples >= 2 * nthreads) {
         D.nthreads = nthreads;
         return dsearch_split(&D);
@@ -668,16 +761,17 @@ int fe_depth_search(int B, int H, int W, int n_samples, const float *I_kf, const
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   Pyramid levels of the alignment (tracking.py: _build_levels / _make_level / masked_downsample).
+   Pyramid levels of the alignment (frontend_eval.frontend.pyramid: build_levels, masked_downsample), used by
+   fe_pyramid below.
 
-   fe_level_data (used by fe_pyramid below): per pixel of one level, ok = ok_in and X = K^-1 (u, v, 1) / mu
-   finite; X (3 planes, 0 where not ok), W_out = ok ? W : 0, ok_out = ok as 0/1, and I_stack = [I, fx dI/du,
-   fy dI/dv] with central differences (I[u+1] - I[u-1]) / 2, 0 on the border.
-   fe_level_down: the 2x2 child level: I_f, I_kf by block means; mu and W by means over the children with ok;
+   level_data: per pixel of one level, ok = ok_in and X = K^-1 (u, v, 1) / mu (the back-projection inside eq. (3)
+   of the paper) finite; X (3 planes, 0 where not ok), W_out = ok ? W : 0, ok_out = ok as 0/1, and
+   I_stack = [I, fx dI/du, fy dI/dv] with central differences (I[u+1] - I[u-1]) / 2, 0 on the border.
+   level_down: the 2x2 child level: I_f, I_kf by block means; mu and W by means over the children with ok;
    ok_child = any child ok (odd last row / column dropped). */
 
-static int fe_level_data(int B, int H, int W, const float *I_f, const float *mu, const float *ok_in, const float *Wt,
-                  const double *cam, float *X, float *I_stack, float *W_out, float *ok_out)
+HOT static int level_data(int B, int H, int W, const float *I_f, const float *mu, const float *ok_in,
+                          const float *Wt, const double *cam, float *X, float *I_stack, float *W_out, float *ok_out)
 {
     const size_t N = (size_t)H * W;
     for (int b = 0; b < B; ++b) {
@@ -721,8 +815,9 @@ static int fe_level_data(int B, int H, int W, const float *I_f, const float *mu,
     return 0;
 }
 
-static int fe_level_down(int B, int H, int W, const float *I_f, const float *I_kf, const float *mu, const float *Wt,
-                  const float *ok, float *I_f2, float *I_kf2, float *mu2, float *W2, float *ok2)
+HOT static int level_down(int B, int H, int W, const float *I_f, const float *I_kf, const float *mu,
+                          const float *Wt, const float *ok, float *I_f2, float *I_kf2, float *mu2, float *W2,
+                          float *ok2)
 {
     const int h = H / 2, w = W / 2;
     const size_t N = (size_t)H * W, n = (size_t)h * w;
@@ -749,56 +844,21 @@ static int fe_level_down(int B, int H, int W, const float *I_f, const float *I_k
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   tau^2 of one pixel of epipolar error (depth_filter.py: tau2_one_pixel). q(rho) = P + rho kt in pixels (times
-   depth); the projections at lo and hi are q_xy / q_z (q_z = 0: / 1), d_lambda their distance; where d_lambda >=
-   min_parallax, both q_z > 0 and d_lambda is finite, tau^2 = min(((hi - lo) / d_lambda)^2 tau_lambda^2, tau2_max),
-   else tau2_max. */
-
-int fe_tau2(int B, int H, int W, const float *lo, const float *hi, const float *P, const float *kt, double tau_l2,
-            double min_parallax, double tau2_max, float *out)
-{
-    const size_t N = (size_t)H * W;
-    const float tl2 = (float)tau_l2, mp = (float)min_parallax, tmax = (float)tau2_max;
-    for (int b = 0; b < B; ++b) {
-        const float *restrict l = lo + N * b, *restrict h = hi + N * b;
-        const float *restrict P0 = P + 3 * N * b, *restrict P1 = P0 + N, *restrict P2 = P1 + N;
-        const float k0 = kt[3 * b], k1 = kt[3 * b + 1], k2 = kt[3 * b + 2];
-        float *restrict o = out + N * b;
-#pragma GCC ivdep
-        for (size_t p = 0; p < N; ++p) {
-            const float zl = P2[p] + k2 * l[p], zh = P2[p] + k2 * h[p];
-            const float dl = zl != 0.f ? zl : 1.f, dh = zh != 0.f ? zh : 1.f;
-            const float dx = (P0[p] + k0 * h[p]) / dh - (P0[p] + k0 * l[p]) / dl;
-            const float dy = (P1[p] + k1 * h[p]) / dh - (P1[p] + k1 * l[p]) / dl;
-            const float ax = fabsf(dx), ay = fabsf(dy), m = ax > ay ? ax : ay;
-            const float ms = m > 0.f ? m : 1.f, rx = ax / ms, ry = ay / ms;
-            const float d_lambda = m * sqrtf(rx * rx + ry * ry); /* hypot without overflow */
-            const int ok = (d_lambda >= mp) & (zl > 0.f) & (zh > 0.f) & (d_lambda - d_lambda == 0.f);
-            const float q = (h[p] - l[p]) / (ok ? d_lambda : 1.f);
-            const float t = q * q * tl2;
-            o[p] = ok ? (t < tmax ? t : tmax) : tmax;
-        }
-    }
-    return 0;
-}
-
-/* ---------------------------------------------------------------------------------------------------------------
-   The whole coarse-to-fine alignment of every element (tracking.py: track's level loops and _align_level, the
-   Gauss-Newton / Levenberg-Marquardt controller, with _increment and _se3_exp_np), so that an iteration costs no
-   host round trip. Each element is independent: its iterations, steps and convergence are its own, so the
-   elements are shared out over the threads (claimed one at a time), and an element's numbers do not depend on
-   which thread ran it or how many there were. Per evaluation the element's rows are summed in row order exactly as
-   fe_track_level does, so each evaluation gives the same sums as fe_track_level on that element. */
+   The whole coarse-to-fine alignment of every element: fe_align mirrors frontend_eval.frontend.solver's
+   align_pyramid and align_level (as tracking.track calls them), the Gauss-Newton / Levenberg-Marquardt controller
+   minimising eq. (5) of the paper (LM with DSO's lambda schedule), with photometric.normal_equations,
+   solver.damped_step and geometry.se3_exp, so that an iteration costs no host round trip. Each element is
+   independent: its iterations, steps and convergence are its own, so the elements are shared out over the threads
+   (claimed one at a time), and an element's numbers do not depend on which thread ran it or how many there were. Per
+   evaluation the element's rows are summed in row order exactly as fe_track_level does, so each evaluation gives the
+   same sums as fe_track_level on that element. */
 
 typedef struct {
-    int B, C, L, n_multi, lm;
-    const int *dims;        /* (L, 2) H, W per level, level 0 = finest */
-    const uintptr_t *ptrs;  /* (L, 5) X, I_kf, W, depth_ok, I_stack: (B, ...) float32 per level */
-    const double *cams;     /* (L, B, 5) */
-    const int *n_iter;      /* (L,) maximum iterations at each level */
-    const double *T0, *ab0; /* (C, B, 4, 4), (C, B, 2): the starts (already finite) */
-    const unsigned char *active; /* (C, B) */
-    double min_z, delta, w_affine, lambda0, step_tol, rel_cost_tol;
+    int B, C, L;
+    const fe_align_level *levels; /* (L,), level 0 = finest */
+    const double *T0, *ab0;       /* (C, B, 4, 4), (C, B, 2): the starts (already finite) */
+    const unsigned char *active;  /* (C, B) */
+    fe_align_params prm;
     double *T_out, *ab_out, *stats; /* (B, 16), (B, 2), (B, 4): cost, |V|, sum W|r| / |V|, cost of the start */
     int64_t *iters_out;
     int *sel_out;
@@ -810,25 +870,23 @@ typedef struct {
 static void eval_element(const align_args *A, int l, int b, const double *T, const double *ab, int want_normal,
                          double *rows, double *out)
 {
-    const int H = A->dims[2 * l], W = A->dims[2 * l + 1];
+    const fe_align_level *lv = A->levels + l;
+    const int H = lv->H, W = lv->W;
     const size_t N = (size_t)H * W;
-    const uintptr_t *p = A->ptrs + 5 * l;
     double T12[12];
     for (int k = 0; k < 12; ++k)
         T12[k] = T[k]; /* rows 0..2 of the 4x4 */
-    track_args args = {1, H, W, (const float *)p[0] + 3 * N * b, (const float *)p[1] + N * b,
-                       (const float *)p[2] + N * b, (const float *)p[3] + N * b, (const float *)p[4] + 3 * N * b,
-                       A->cams + ((size_t)l * A->B + b) * 5, T12, ab, A->min_z, A->delta, want_normal, NULL, rows};
+    track_args args = {1, H, W, lv->X + 3 * N * b, lv->I_kf + N * b, lv->Wt + N * b, lv->depth_ok + N * b,
+                       lv->I_stack + 3 * N * b, lv->cam + 5 * (size_t)b, T12, ab, A->prm.min_z, A->prm.delta,
+                       want_normal, NULL, rows};
     for (size_t k = 0; k < (size_t)48 * H; ++k)
         rows[k] = NAN;
     track_rows(&args, 0, H);
-    memset(out, 0, 48 * sizeof(double));
-    for (int i = 0; i < H; ++i)
-        for (int e = 0; e < 48; ++e)
-            out[e] += rows[(size_t)48 * i + e];
+    sum_rows(rows, H, out);
 }
 
-/* Eq. (5) from the sums: sum W huber / |V| + w[(a-1)^2 + b^2], inf where |V| = 0 (tracking._cost_np). */
+/* Eq. (5) from the sums: sum W huber / |V| + w[(a-1)^2 + b^2], inf where |V| = 0
+   (photometric.photometric_objective). */
 static double cost_of(const double *S, const double *ab, double w_affine)
 {
     if (!(S[45] > 0.0))
@@ -836,7 +894,8 @@ static double cost_of(const double *S, const double *ab, double w_affine)
     return S[46] / S[45] + w_affine * ((ab[0] - 1.0) * (ab[0] - 1.0) + ab[1] * ab[1]);
 }
 
-/* H = delta A_8x8 / |V| + 2w E_ab, g = delta A_:8,8 / |V| + 2w (a-1, b) (tracking._system_from_sums). */
+/* H = delta A_8x8 / |V| + 2w E_ab, g = delta A_:8,8 / |V| + 2w (a-1, b) (the system of
+   photometric.normal_equations). */
 static void system_of(const double *S, const double *ab, double delta, double w_affine, double Hm[64], double g[8])
 {
     double A[9][9];
@@ -858,7 +917,7 @@ static void system_of(const double *S, const double *ab, double delta, double w_
 }
 
 /* x = -(H + diag(lam d + eps))^-1 g by LU with partial pivoting (as LAPACK's gesv); 0 where singular or not
-   finite (tracking._increment). */
+   finite (solver.damped_step). */
 static void damped_step(const double Hm[64], const double g[8], double lam, double x[8])
 {
     double M[8][8], r[8];
@@ -951,19 +1010,20 @@ static void mat4_mul(const double *X, const double *Y, double *Z)
             Z[4 * i + j] = X[4 * i] * Y[j] + X[4 * i + 1] * Y[4 + j] + X[4 * i + 2] * Y[8 + j] + X[4 * i + 3] * Y[12 + j];
 }
 
-/* _align_level for one element at level l: T (16), ab (2), S (48, the sums at T, ab) updated in place; returns the
-   cost at the returned state and adds the iterations used to *iters. */
+/* solver.align_level for one element at level l: T (16), ab (2), S (48, the sums at T, ab) updated in place; returns
+   the cost at the returned state and adds the iterations used to *iters. */
 static double align_element_level(const align_args *A, int l, int b, int active, double *T, double *ab, double *S,
                                   double *rows, int64_t *iters)
 {
+    const fe_align_params *P = &A->prm;
     eval_element(A, l, b, T, ab, 1, rows, S);
-    double cost = cost_of(S, ab, A->w_affine);
-    const int n_iter = A->n_iter[l];
+    double cost = cost_of(S, ab, P->w_affine);
+    const int n_iter = A->levels[l].n_iter;
     if (!(active && S[45] > 0.0) || n_iter == 0)
         return cost;
-    double lam = A->lm ? A->lambda0 : 0.0;
+    double lam = P->lm ? P->lambda0 : 0.0;
     double Hm[64], g[8], delta[8], dT[16], T_new[16], ab_new[2], S_new[48];
-    system_of(S, ab, A->delta, A->w_affine, Hm, g);
+    system_of(S, ab, P->delta, P->w_affine, Hm, g);
     for (int it = 0; it < n_iter; ++it) {
         damped_step(Hm, g, lam, delta);
         se3_exp(delta, dT);
@@ -971,14 +1031,14 @@ static double align_element_level(const align_args *A, int l, int b, int active,
         ab_new[0] = ab[0] + delta[6];
         ab_new[1] = ab[1] + delta[7];
         eval_element(A, l, b, T_new, ab_new, 1, rows, S_new);
-        const double cost_n = cost_of(S_new, ab_new, A->w_affine);
+        const double cost_n = cost_of(S_new, ab_new, P->w_affine);
         const int accept = cost_n <= cost && S_new[45] > 0.0 && isfinite(cost_n);
         const double rel_dec = (cost - cost_n) / (cost > 1e-30 ? cost : 1e-30);
         *iters += 1;
         double nrm = 0.0;
         for (int k = 0; k < 8; ++k)
             nrm += delta[k] * delta[k];
-        const int step_small = sqrt(nrm) < A->step_tol;
+        const int step_small = sqrt(nrm) < P->step_tol;
         if (accept) {
             memcpy(T, T_new, sizeof T_new);
             ab[0] = ab_new[0];
@@ -987,16 +1047,16 @@ static double align_element_level(const align_args *A, int l, int b, int active,
             memcpy(S, S_new, sizeof S_new);
         }
         int done;
-        if (A->lm) {
+        if (P->lm) {
             lam = accept ? lam * 0.5 : lam * 4.0;
-            done = step_small || (accept && rel_dec < A->rel_cost_tol) || lam > 1e8;
+            done = step_small || (accept && rel_dec < P->rel_cost_tol) || lam > 1e8;
         } else {
-            done = step_small || !accept || rel_dec < A->rel_cost_tol;
+            done = step_small || !accept || rel_dec < P->rel_cost_tol;
         }
         if (done)
             break;
         if (accept)
-            system_of(S, ab, A->delta, A->w_affine, Hm, g);
+            system_of(S, ab, P->delta, P->w_affine, Hm, g);
     }
     return cost;
 }
@@ -1006,7 +1066,7 @@ static double align_element_level(const align_args *A, int l, int b, int active,
 static void align_element(align_args *A, int b, double *rows)
 {
     const int B = A->B, C = A->C, L = A->L;
-    const int n_multi = C > 1 ? A->n_multi : 0;
+    const int n_multi = C > 1 ? A->prm.n_multi : 0;
     double T[16], ab[2], S[48];
     int64_t iters = 0;
     int sel = 0;
@@ -1049,13 +1109,13 @@ static void align_element(align_args *A, int b, double *rows)
         eval_element(A, 0, b, T, ab, 0, rows, S);
     (void)cost;
     double *st = A->stats + 4 * (size_t)b;
-    st[0] = cost_of(S, abf, A->w_affine);
+    st[0] = cost_of(S, abf, A->prm.w_affine);
     st[1] = S[45];
     st[2] = S[47] / (S[45] > 1.0 ? S[45] : 1.0);
     const double *T0 = A->T0 + 16 * ((size_t)sel * B + b), *ab0 = A->ab0 + 2 * ((size_t)sel * B + b);
     double S0[48];
     eval_element(A, 0, b, T0, ab0, 0, rows, S0);
-    st[3] = cost_of(S0, ab0, A->w_affine);
+    st[3] = cost_of(S0, ab0, A->prm.w_affine);
     memcpy(A->T_out + 16 * (size_t)b, T, sizeof T);
     memcpy(A->ab_out + 2 * (size_t)b, ab, sizeof ab);
     A->iters_out[b] = iters;
@@ -1067,7 +1127,7 @@ static void *align_thread(void *p)
     align_args *A = (align_args *)p;
     int Hmax = 1;
     for (int l = 0; l < A->L; ++l)
-        Hmax = A->dims[2 * l] > Hmax ? A->dims[2 * l] : Hmax;
+        Hmax = A->levels[l].H > Hmax ? A->levels[l].H : Hmax;
     double *rows = (double *)malloc(sizeof(double) * 48 * (size_t)Hmax);
     if (!rows) {
         __atomic_store_n(&A->failed, 1, __ATOMIC_RELAXED);
@@ -1083,14 +1143,13 @@ static void *align_thread(void *p)
     return NULL;
 }
 
-/* Returns 0, or -1 when no thread could allocate its row buffer (one that cannot leaves its elements to the others). params: min_z, delta, w_affine, lambda0, step_tol, rel_cost_tol. */
-int fe_align(int B, int C, int L, int n_multi, int lm, const int *dims, const uintptr_t *ptrs, const double *cams,
-             const int *n_iter, const double *T0, const double *ab0, const unsigned char *active,
-             const double *params, int nthreads, double *T_out, double *ab_out, double *stats, int64_t *iters_out,
-             int *sel_out)
+/* kernels.h. -1 when no thread could allocate its row buffer (one that cannot leaves its elements to the
+   others). */
+int fe_align(int B, int C, int L, const fe_align_level *levels, const double *T0, const double *ab0,
+             const unsigned char *active, const fe_align_params *params, int nthreads, double *T_out,
+             double *ab_out, double *stats, int64_t *iters_out, int *sel_out)
 {
-    align_args A = {B, C, L, n_multi, lm, dims, ptrs, cams, n_iter, T0, ab0, active, params[0], params[1],
-                    params[2], params[3], params[4], params[5], T_out, ab_out, stats, iters_out, sel_out, 0, 0};
+    align_args A = {B, C, L, levels, T0, ab0, active, *params, T_out, ab_out, stats, iters_out, sel_out, 0, 0};
     for (size_t k = 0; k < (size_t)16 * B; ++k)
         T_out[k] = NAN;
     for (size_t k = 0; k < (size_t)2 * B; ++k)
@@ -1102,10 +1161,11 @@ int fe_align(int B, int C, int L, int n_multi, int lm, const int *dims, const ui
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   All pyramid levels of the alignment in one call (tracking.py: _build_levels, valid_inverse_depth, the weight
-   clean-up in track, _median_depth and the frame's intensity std), elements shared out over the threads.
-   Level 0: ok = mu finite and > 0, mu_0 = ok ? mu : 0, W_0 = W finite ? max(W, 0) : 0; then fe_level_data per
-   level and fe_level_down between levels. ptrs (L, 9) per level: I_f, I_kf, mu, W, ok (the level's inputs; at
+   All pyramid levels of the alignment in one call: fe_pyramid mirrors frontend_eval.frontend.pyramid's
+   build_levels, valid_inverse_depth and median_depth, the weight clean-up in tracking.track and the frame's
+   intensity std there; elements shared out over the threads.
+   Level 0: ok = mu finite and > 0, mu_0 = ok ? mu : 0, W_0 = W finite ? max(W, 0) : 0; then level_data per
+   level and level_down between levels. ptrs (L, 9) per level: I_f, I_kf, mu, W, ok (the level's inputs; at
    level 0 I_f, I_kf are the caller's images and mu, W, ok are filled here), X, I_stack, W_out, ok_out.
    stats (B, 3): pixels with ok_out at level 0, the lower median of their depth 1/mu (NaN where none), and the
    std (n - 1) of I_f. */
@@ -1138,8 +1198,7 @@ static float kth_smallest_positive(const float *a, int n, int k, unsigned *hist)
 
 typedef struct {
     int B, H, W, L;
-    const uintptr_t *ptrs;
-    const double *cams;
+    const fe_pyramid_level *levels;
     const float *mu, *Wt;
     double *stats;
     int next;
@@ -1149,10 +1208,10 @@ static void pyramid_element(const pyramid_args *A, int b, float *scratch, unsign
 {
     int H = A->H, W = A->W;
     const size_t N0 = (size_t)H * W;
+    const fe_pyramid_level *lv0 = A->levels;
     {
-        const uintptr_t *p = A->ptrs;
         const float *m = A->mu + N0 * b, *w = A->Wt + N0 * b;
-        float *mu0 = (float *)p[2] + N0 * b, *w0 = (float *)p[3] + N0 * b, *ok0 = (float *)p[4] + N0 * b;
+        float *mu0 = lv0->mu + N0 * b, *w0 = lv0->Wt + N0 * b, *ok0 = lv0->ok + N0 * b;
 #pragma GCC ivdep
         for (size_t k = 0; k < N0; ++k) {
             const int ok = (m[k] - m[k] == 0.f) & (m[k] > 0.f);
@@ -1162,25 +1221,22 @@ static void pyramid_element(const pyramid_args *A, int b, float *scratch, unsign
         }
     }
     for (int l = 0; l < A->L; ++l) {
-        const uintptr_t *p = A->ptrs + 9 * l;
+        const fe_pyramid_level *lv = A->levels + l;
         const size_t N = (size_t)H * W;
-        const float *If = (const float *)p[0] + N * b, *Ikf = (const float *)p[1] + N * b;
-        const float *mu = (const float *)p[2] + N * b, *w = (const float *)p[3] + N * b;
-        const float *ok = (const float *)p[4] + N * b;
-        fe_level_data(1, H, W, If, mu, ok, w, A->cams + ((size_t)l * A->B + b) * 5, (float *)p[5] + 3 * N * b,
-                      (float *)p[6] + 3 * N * b, (float *)p[7] + N * b, (float *)p[8] + N * b);
+        const float *If = lv->I_f + N * b, *Ikf = lv->I_kf + N * b;
+        const float *mu = lv->mu + N * b, *w = lv->Wt + N * b, *ok = lv->ok + N * b;
+        level_data(1, H, W, If, mu, ok, w, lv->cam + 5 * (size_t)b, lv->X + 3 * N * b, lv->I_stack + 3 * N * b,
+                   lv->Wt_out + N * b, lv->ok_out + N * b);
         if (l + 1 < A->L) {
-            const uintptr_t *q = p + 9;
+            const fe_pyramid_level *lc = lv + 1;
             const size_t n = (size_t)(H / 2) * (W / 2);
-            fe_level_down(1, H, W, If, Ikf, mu, w, ok, (float *)q[0] + n * b, (float *)q[1] + n * b,
-                          (float *)q[2] + n * b, (float *)q[3] + n * b, (float *)q[4] + n * b);
+            level_down(1, H, W, If, Ikf, mu, w, ok, lc->I_f + n * b, lc->I_kf + n * b, lc->mu + n * b,
+                       lc->Wt + n * b, lc->ok + n * b);
         }
         H /= 2;
         W /= 2;
     }
-    const uintptr_t *p = A->ptrs;
-    const float *ok_out = (const float *)p[8] + N0 * b, *mu0 = (const float *)p[2] + N0 * b;
-    const float *If = (const float *)p[0] + N0 * b;
+    const float *ok_out = lv0->ok_out + N0 * b, *mu0 = lv0->mu + N0 * b, *If = lv0->I_f + N0 * b;
     int n = 0;
     for (size_t k = 0; k < N0; ++k)
         if (ok_out[k] != 0.f)
@@ -1229,17 +1285,19 @@ static void *pyramid_thread(void *v)
     return NULL;
 }
 
-/* Returns 0, or -1 when no thread could allocate its scratch buffer. */
-int fe_pyramid(int B, int H, int W, int L, const uintptr_t *ptrs, const double *cams, const float *mu,
-               const float *Wt, int nthreads, double *stats)
+/* kernels.h. -1 when no thread could allocate its scratch buffer. */
+int fe_pyramid(int B, int H, int W, int L, const fe_pyramid_level *levels, const float *mu, const float *Wt,
+               int nthreads, double *stats)
 {
-    pyramid_args A = {B, H, W, L, ptrs, cams, mu, Wt, stats, 0};
+    pyramid_args A = {B, H, W, L, levels, mu, Wt, stats, 0};
     run_workers(pyramid_thread, &A, nthreads, B);
     return A.next < B ? -1 : 0;
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   Posterior update (depth_filter.py: update_posterior with vogiatzis_update, scalar z_range), one pass per pixel.
+   Posterior update: fe_posterior mirrors frontend_eval.frontend.depth_filter.update_posterior with
+   vogiatzis_update (scalar z_range), one pass per pixel: the Gaussian x Beta approximation of the posterior of
+   eq. (4)'s inlier / outlier model, eq. (7) of the paper (Vogiatzis & Hernandez 2011, as SVO updates it).
    has = has_in & x, tau2 finite & tau2 > 0; where has, the Gaussian x Beta update of the module docstring there,
    else the state unchanged; then with penalty, beta += 1 where (failed ? failed : 1) and not has.
    C1, C2 are the same sigmoids of d = log C1 - log C2 = log(a / b) + log N(x; mu, sigma2 + tau2) + log z_range
@@ -1257,7 +1315,7 @@ typedef struct {
     size_t p0, p1;
 } posterior_job;
 
-static void posterior_range(const posterior_job *J)
+HOT static void posterior_range(const posterior_job *J)
 {
     const float half_log_2pi = 0.91893853320467274178f, tiny = 1.17549435e-38f;
     for (size_t p = J->p0; p < J->p1; ++p) {
@@ -1298,10 +1356,10 @@ static void *posterior_thread(void *v)
     return NULL;
 }
 
-/* All arrays of n pixels; failed may be NULL (every pixel without a measurement is penalised). Returns 0. */
+/* kernels.h. failed NULL: every pixel without a measurement is penalised. */
 int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, const float *b, const float *x,
-                 const float *tau2, const unsigned char *has, const unsigned char *failed, double z_range,
-                 int penalty, double min_sigma2, double min_ab, int nthreads, float *mu_o, float *s2_o, float *a_o,
+                 const float *tau2, const unsigned char *has, const unsigned char *failed,
+                 const fe_posterior_params *params, int nthreads, float *mu_o, float *s2_o, float *a_o,
                  float *b_o)
 {
     if (nthreads < 1)
@@ -1312,8 +1370,9 @@ int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, con
     pthread_t tid[64];
     int started[64] = {0};
     for (int t = 0; t < nthreads; ++t) {
-        posterior_job j = {n, mu, s2, a, b, x, tau2, has, failed, logf((float)z_range), (float)min_sigma2,
-                           (float)min_ab, penalty, mu_o, s2_o, a_o, b_o, n * t / nthreads, n * (t + 1) / nthreads};
+        posterior_job j = {n, mu, s2, a, b, x, tau2, has, failed, logf((float)params->z_range),
+                           (float)params->min_sigma2, (float)params->min_ab, params->penalty, mu_o, s2_o, a_o, b_o,
+                           n * t / nthreads, n * (t + 1) / nthreads};
         jobs[t] = j;
     }
     for (int t = 1; t < nthreads; ++t)
@@ -1329,10 +1388,12 @@ int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, con
 }
 
 /* ---------------------------------------------------------------------------------------------------------------
-   Class labels of a (C, N) score map: the first class of highest score per pixel (pipeline._argmax_labels,
-   torch's max(0).indices), as uint8. A NaN score never wins (torch would pick it; class scores are finite). */
+   Class labels of a (C, N) score map: fe_argmax_classes mirrors frontend_eval.frontend.semantic_fusion.class_labels
+   (torch's max(0).indices): the first class of highest score per pixel, as uint8, the labels of the keyframe's
+   fused class probabilities (eq. (9) of the paper). A NaN score never wins (torch would pick it; class scores
+   are finite). */
 
-int fe_argmax_classes(int C, size_t N, const float *p, float *best, unsigned char *out)
+HOT static void argmax_planes(int C, size_t N, const float *p, float *best, unsigned char *out)
 {
     memcpy(best, p, sizeof(float) * N);
     memset(out, 0, N);
@@ -1346,5 +1407,11 @@ int fe_argmax_classes(int C, size_t N, const float *p, float *best, unsigned cha
             out[k] = upd ? cc : out[k];
         }
     }
+}
+
+/* kernels.h. */
+int fe_argmax_classes(int C, size_t N, const float *p, float *best, unsigned char *out)
+{
+    argmax_planes(C, N, p, best, out);
     return 0;
 }

@@ -16,8 +16,17 @@ import torch
 from torch import Tensor
 
 from ..datasets.base import Sequence
+from ..validation import Choice
 
-__all__ = ["FramePrediction", "Prediction", "Predictor", "softmax", "stack_predictions"]
+__all__ = ["FramePrediction", "InvalidPrediction", "Prediction", "Predictor", "softmax", "stack_predictions"]
+
+
+class InvalidPrediction(Choice):
+    """What the front-end does with a keyframe prediction that breaks the contract of ``Prediction`` (NaN / inf /
+    non-positive inverse depth, a mask outside [0, 1]): stop with a DataError, or mask those pixels out (counted)."""
+
+    ERROR = "error"
+    MASK = "mask"
 
 
 @dataclass(frozen=True)

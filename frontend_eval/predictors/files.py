@@ -17,6 +17,9 @@ named by the frame's position in the sequence, zero-padded to six digits (``0000
 Files stored at another size than the sequence's working resolution are resized (bilinear for inverse depth and
 mask, bilinear per class then renormalised for probabilities) with a one-time warning; a different aspect ratio
 (beyond 2 %) or a wrong number of dimensions is a DataError naming the file.
+
+``write_frame`` writes one frame in this layout (``_invdepth.npy``, ``_mask.npy`` and ``_probs.npy``, float32, each
+file atomically), as ``frontend-eval predict`` stores a network's predictions.
 """
 
 from __future__ import annotations
@@ -27,14 +30,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..atomic import atomic_write
 from ..datasets.base import Sequence
 from ..errors import DataError
 from .base import FramePrediction, Predictor, softmax
 
-__all__ = ["DEPTH_KINDS", "FilesPredictor", "read_class_probs", "read_inv_depth", "read_mask"]
+__all__ = ["DEPTH_KINDS", "FilesPredictor", "frame_files", "read_class_probs", "read_inv_depth", "read_mask",
+           "write_frame"]
 
 DEPTH_KINDS = ("_invdepth.npy", "_depth.npy", "_depth.png")
 MASK_KINDS = ("_mask.npy", "_mask.png")
+PROBS_KIND = "_probs.npy"
 PNG_DEPTH_DIVISOR = 256.0
 
 
@@ -103,7 +109,8 @@ def read_mask(path: Path) -> np.ndarray:
 
 
 def read_class_probs(path: Path, num_classes: int | None = None) -> np.ndarray:
-    """Class probabilities (C, H, W) float32 from a _probs.npy of probabilities or logits (softmax when not normalised)."""
+    """Class probabilities (C, H, W) float32 from a _probs.npy of probabilities or logits (softmax when not
+    normalised)."""
     path = Path(path)
     a = np.asarray(_load_npy(path))
     if a.ndim != 3 or a.size == 0:
@@ -162,10 +169,11 @@ class FilesPredictor(Predictor):
         depth = next((s for s in DEPTH_KINDS if (folder / f"000000{s}").is_file()), None)
         if depth is None:
             raise DataError(folder / f"000000{DEPTH_KINDS[0]}",
-                            f"prediction file is missing (also looked for {', '.join('000000' + s for s in DEPTH_KINDS[1:])})")
+                            "prediction file is missing (also looked for "
+                            f"{', '.join('000000' + s for s in DEPTH_KINDS[1:])})")
         mask_kinds = MASK_KINDS + (("_conf.npy",) if self.mask_from_conf else ())
         mask = next((s for s in mask_kinds if (folder / f"000000{s}").is_file()), None)
-        probs = (folder / "000000_probs.npy").is_file()
+        probs = (folder / f"000000{PROBS_KIND}").is_file()
         self._layout[sequence.name] = (folder, depth, mask, probs)
         return self._layout[sequence.name]
 
@@ -177,7 +185,7 @@ class FilesPredictor(Predictor):
         if mask is not None:
             out.append(Path(f"{stem}{mask}"))
         if probs:
-            out.append(Path(f"{stem}_probs.npy"))
+            out.append(Path(f"{stem}{PROBS_KIND}"))
         return out
 
     def check(self, sequence: Sequence) -> None:
@@ -185,7 +193,8 @@ class FilesPredictor(Predictor):
         for i in range(len(sequence)):
             for path in self.files(sequence, i):
                 if not path.is_file():
-                    raise DataError(path, f"prediction file is missing (frame {i} of {len(sequence)} in {sequence.name!r})")
+                    raise DataError(path, f"prediction file is missing (frame {i} of {len(sequence)} in "
+                                          f"{sequence.name!r})")
         if len(sequence):
             self.predict_frame(sequence, 0)
 
@@ -205,12 +214,14 @@ class FilesPredictor(Predictor):
         else:
             mask = read_mask(paths[1])
             if mask.shape != inv.shape:
-                raise DataError(paths[1], f"mask shape {mask.shape} differs from the inverse depth's {inv.shape} ({paths[0].name})")
+                raise DataError(paths[1], f"mask shape {mask.shape} differs from the inverse depth's {inv.shape} "
+                                          f"({paths[0].name})")
         probs = None
         if has_probs:
             probs = read_class_probs(paths[-1], len(sequence.class_names) if sequence.class_names else None)
             if probs.shape[1:] != inv.shape:
-                raise DataError(paths[-1], f"class scores of size {probs.shape[1:]} differ from the inverse depth's {inv.shape}")
+                raise DataError(paths[-1], f"class scores of size {probs.shape[1:]} differ from the inverse depth's "
+                                           f"{inv.shape}")
         if inv.shape != hw:
             inv = _resize(inv, hw)  # bilinear of values > 0 stays > 0
             mask = np.clip(_resize(mask, hw), 0.0, 1.0)
@@ -229,3 +240,30 @@ class FilesPredictor(Predictor):
                                   f"resolution {hw[0]}x{hw[1]}")
         self._warn_once("resize", f"{path.parent}: predictions stored at {stored[0]}x{stored[1]}, resized bilinearly "
                                   f"to the working resolution {hw[0]}x{hw[1]}")
+
+
+def frame_files(folder: Path, index: int, probs: bool) -> list[Path]:
+    """The files ``write_frame`` gives frame ``index``: _invdepth.npy, _mask.npy (and _probs.npy)."""
+    stem = f"{int(index):06d}"
+    out = [folder / f"{stem}{DEPTH_KINDS[0]}", folder / f"{stem}{MASK_KINDS[0]}"]
+    return out + [folder / f"{stem}{PROBS_KIND}"] if probs else out
+
+
+def _save_npy(path: Path, array) -> None:
+    """np.save ``array`` (float32) to ``path`` atomically."""
+    atomic_write(path, lambda f: np.save(f, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False))
+
+
+def write_frame(folder: Path, index: int, inv_depth, inlier_prob, class_probs) -> None:
+    """Write one frame's inverse depth (H, W) 1/m, outlier mask (H, W) and class probabilities (C, H, W) or None,
+    each file atomically, class probabilities first and inverse depth last (a frame whose inverse depth exists is
+    complete); a stale _probs.npy of the frame is removed when there are none."""
+    paths = frame_files(folder, index, class_probs is not None)
+    if class_probs is not None:
+        _save_npy(paths[2], class_probs)
+    else:
+        stale = folder / f"{int(index):06d}{PROBS_KIND}"
+        if stale.exists():
+            stale.unlink()
+    _save_npy(paths[1], inlier_prob)
+    _save_npy(paths[0], inv_depth)

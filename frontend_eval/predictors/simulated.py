@@ -82,7 +82,8 @@ class SimulatedPredictorParams:
     thin_mask_value: float = 0.3          # inlier probability on thin structures (thin classes, lane markings), prob.
     thin_classes: tuple[str, ...] = ("pole", "traffic sign", "traffic light")  # class names treated as thin
     lane_classes: tuple[str, ...] = ("road",)  # classes on which thin bright texture counts as lane marking
-    lane_tophat: float = 0.12             # white top-hat (7 px disc) of gray above which a road pixel is a marking, 0..1 (0 = off)
+    lane_tophat: float = 0.12             # white top-hat (7 px disc) of gray above which a road pixel is a marking,
+    #                                       0..1 (0 = off)
     mask_blur_px: float = 1.0             # Gaussian smoothing of the mask (a CNN's smooth output), px
     mask_noise: float = 0.05              # std of the additive smooth mask noise, probability units
     mask_noise_px: float = 3.0            # correlation length of the mask noise, px
@@ -269,7 +270,8 @@ class SimulatedPredictor(Predictor):
             missing.append("dynamic objects")
         if missing:
             raise DataError(sequence.root, f"the simulated predictor needs ground truth this sequence lacks: "
-                                           f"{', '.join(missing)} (use it on synthetic sequences, or pick files:DIR / sensor)")
+                                           f"{', '.join(missing)} (use it on synthetic sequences, or pick "
+                                           "files:DIR / sensor)")
 
     def predict_frame(self, sequence: Sequence, index: int) -> FramePrediction:
         """Simulated inverse depth, outlier mask and class probabilities of keyframe ``index``."""

@@ -2,7 +2,7 @@
 
 Headless by construction: figures are ``matplotlib.figure.Figure`` objects rendered by the Agg canvas, never
 pyplot, so no GUI backend is touched, the caller's pyplot backend is left as it is and no figure stays registered.
-Every function writes its PNG atomically (a temp file in the same folder, then ``os.replace``) and returns its Path.
+Every function writes its PNG atomically (``atomic.atomic_write``) and returns its Path.
 """
 
 from __future__ import annotations

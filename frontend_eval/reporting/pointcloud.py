@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write
 from ..labels import CITYSCAPES19
 
 # Cityscapes' official colours of its 19 training classes (RGB).
@@ -50,7 +51,6 @@ def select_pixels(mu: np.ndarray, sigma2: np.ndarray, inlier_prob: np.ndarray, m
 
 def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray, labels: np.ndarray | None = None) -> None:
     """Binary little-endian PLY of points (N, 3) float32 with uchar RGB (N, 3) and an optional uchar label."""
-    path = Path(path)
     n = len(points)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
     if labels is not None:
@@ -66,11 +66,12 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray, labels: 
     if labels is not None:
         header.append("property uchar label")
     header.append("end_header")
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(("\n".join(header) + "\n").encode("ascii"))
-        fh.write(data.tobytes())
-    tmp.replace(path)
+
+    def write(f) -> None:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(data.tobytes())
+
+    atomic_write(path, write)
 
 
 def read_ply(path: str | Path) -> dict[str, np.ndarray]:

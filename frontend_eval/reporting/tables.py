@@ -24,17 +24,13 @@ import numpy as np
 import pandas as pd
 
 from ..atomic import atomic_write_text
-
 from ..evaluation.ate import summarise
+from ..evaluation.protocols import Method, Scoring
+from ..evaluation.segmentation import miou_from_counts
 from ..frontend.settings import SETTINGS
 
 #: Display labels of the baselines; a baseline not listed here is shown under its own name.
-BASELINE_LABELS: dict[str, str] = {"orb_short": "ORB (short, measured)"}
-
-#: Order of the front-end settings in every table (the paper's Table I).
-SETTING_ORDER: tuple[str, ...] = ("full", "om_dw", "pu_dw", "om_pu", "none")
-
-FRONTEND = "frontend"
+BASELINE_LABELS: dict[str, str] = {Method.ORB_SHORT: "ORB (short, measured)"}
 
 #: Column dtypes for reading a run's CSVs back (sequence names such as "09" must stay strings).
 SNIPPET_DTYPES = {"protocol": str, "dataset": str, "sequence": str, "method": str, "setting": str, "reason": str}
@@ -90,25 +86,27 @@ def _normalise(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def row_label(method: str, setting: str) -> str:
-    """Display label of a (method, setting) row: the paper's setting labels, BASELINE_LABELS for baselines."""
-    if method == FRONTEND:
-        return SETTINGS[setting].label if setting in SETTINGS else (setting or FRONTEND)
+    """Display label of a (method, setting) row: the settings' labels (``SETTINGS``), BASELINE_LABELS for
+    baselines."""
+    if method == Method.FRONTEND:
+        return SETTINGS[setting].label if setting in SETTINGS else (setting or Method.FRONTEND.value)
     base = BASELINE_LABELS.get(method, method)
     return f"{base} [{setting}]" if setting else base
 
 
 def _row_sort_key(key: tuple[str, str]):
     method, setting = key
-    if method != FRONTEND:
+    if method != Method.FRONTEND:
         known = list(BASELINE_LABELS)
         return (0, known.index(method) if method in known else len(known), method, setting)
-    if setting in SETTING_ORDER:
-        return (1, SETTING_ORDER.index(setting), "", "")
-    return (1, len(SETTING_ORDER), setting, "")
+    order = list(SETTINGS)
+    if setting in order:
+        return (1, order.index(setting), "", "")
+    return (1, len(order), setting, "")
 
 
 def ordered_rows(df: pd.DataFrame) -> list[tuple[str, str]]:
-    """The (method, setting) pairs present, baselines first, then the settings full, om_dw, pu_dw, om_pu, none."""
+    """The (method, setting) pairs present, baselines first, then the settings in the order of ``SETTINGS``."""
     if not len(df):
         return []
     keys = {(str(m), str(s)) for m, s in zip(df["method"], df["setting"])}
@@ -128,7 +126,8 @@ def _column_keys(df: pd.DataFrame) -> tuple[list[tuple[str, str]], list[str]]:
 
 def _midrules(rows: list[tuple[str, str]]) -> tuple[int, ...]:
     """Row indices before which a rule separates the baselines from the front-end settings."""
-    return tuple(i for i in range(1, len(rows)) if (rows[i - 1][0] == FRONTEND) != (rows[i][0] == FRONTEND))
+    front = [method == Method.FRONTEND for method, _ in rows]
+    return tuple(i for i in range(1, len(rows)) if front[i - 1] != front[i])
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -343,7 +342,7 @@ _FAILED_NOTE = ("Failed snippets (tracking failure or undefined value) are left 
 
 def table_i(df: pd.DataFrame) -> Table | None:
     """Table I: Zhou ATE (SfMLearner) on 5-frame KITTI snippets, "mean ± std" per sequence; None without rows."""
-    d = _protocol(df, "kitti_snippets")
+    d = _protocol(df, Scoring.KITTI_SNIPPETS)
     return _metric_table(
         d, name="table1", metric="zhou_ate", show_std=True,
         title="Table I: ATE on KITTI odometry, 5-frame snippets (SfMLearner's evaluation, lower is better)",
@@ -356,29 +355,28 @@ def table_ii(df: pd.DataFrame) -> Table | None:
     """Table II: sim(3) ATE of settings full and none, from whole-sequence runs if present, else the snippet mean."""
     if df is None or not len(df):
         return None
-    keep = {(FRONTEND, "full"), (FRONTEND, "none")}
-    seq = _protocol(df, "sequence")
+    keep = {(Method.FRONTEND, "full"), (Method.FRONTEND, "none")}
+    seq = _protocol(df, Scoring.SEQUENCE)
     seq = seq[[(m, s) in keep for m, s in zip(seq["method"], seq["setting"])]] if len(seq) else seq
     if len(seq):
-        source = "sequence"
+        source = Scoring.SEQUENCE
         d = seq
         caption = ("sim(3)-aligned ATE RMSE (evo) of whole-sequence runs (protocol 'sequence'), for the full system "
                    "and the system without the three components (lower is better). " + _FAILED_NOTE)
     else:
-        source = "kitti_snippets"
-        d = _protocol(df, "kitti_snippets")
+        source = Scoring.KITTI_SNIPPETS
+        d = _protocol(df, Scoring.KITTI_SNIPPETS)
         caption = ("Mean sim(3)-aligned ATE RMSE over the 5-frame KITTI snippets (no whole-sequence runs in these "
                    "results), for the full system and the system without the three components (lower is better). "
                    + _FAILED_NOTE)
-    t = _metric_table(d, name="table2", metric="sim3_ate", show_std=False, keep_rows=keep,
-                      title=f"Table II: sim(3) ATE, full vs none ({'whole sequences' if source == 'sequence' else 'mean over 5-frame KITTI snippets'}, lower is better)",
-                      caption=caption)
-    return t
+    over = "whole sequences" if source == Scoring.SEQUENCE else "mean over 5-frame KITTI snippets"
+    return _metric_table(d, name="table2", metric="sim3_ate", show_std=False, keep_rows=keep,
+                         title=f"Table II: sim(3) ATE, full vs none ({over}, lower is better)", caption=caption)
 
 
 def table_iii(df: pd.DataFrame) -> Table | None:
     """Table III: mean aligned ATE RMSE (``sim3_ate``) on 30-frame ScanNet snippets per sequence."""
-    d = _protocol(df, "scannet_snippets")
+    d = _protocol(df, Scoring.SCANNET_SNIPPETS)
     return _metric_table(
         d, name="table3", metric="sim3_ate", show_std=False,
         title="Table III: mean ATE RMSE on ScanNet, 30-frame snippets (aligned, lower is better)",
@@ -387,24 +385,17 @@ def table_iii(df: pd.DataFrame) -> Table | None:
                  "pose estimation and posterior update. " + _FAILED_NOTE))
 
 
-def miou_from_counts(tp, fp, fn) -> float:
-    """mean over classes with tp+fp+fn > 0 of tp/(tp+fp+fn); NaN when no class has any pixel."""
-    tp, fp, fn = (np.asarray(a, dtype=np.float64) for a in (tp, fp, fn))
-    den = tp + fp + fn
-    ok = den > 0
-    return float(np.mean(tp[ok] / den[ok])) if ok.any() else math.nan
-
-
 def table_iv(seg_df: pd.DataFrame | None) -> Table | None:
     """Table IV: mIoU (%) of the raw and fused labels per ScanNet sequence (protocol scannet_snippets, setting full).
 
-    Counts are summed over the snippets per class before the ratio; classes with tp+fp+fn = 0 are left out.
+    Counts are summed over the snippets per class before the ratio (``miou_from_counts``; classes with
+    tp+fp+fn = 0 are left out).
     ``n`` is the number of snippets contributing to a cell.
     """
-    d = _protocol(seg_df, "scannet_snippets")
+    d = _protocol(seg_df, Scoring.SCANNET_SNIPPETS)
     if not len(d):
         return None
-    d = d[(d["method"] == FRONTEND) & (d["setting"] == "full")]
+    d = d[(d["method"] == Method.FRONTEND) & (d["setting"] == "full")]
     d = d[d["labels"].isin(["raw", "fused"])]
     if not len(d):
         return None
@@ -427,7 +418,7 @@ def table_iv(seg_df: pd.DataFrame | None) -> Table | None:
                  rows=[{"raw": "Raw (%)", "fused": "Fused (%)"}[r] for r in rows], columns=seqs, mean=mean,
                  std=np.full(mean.shape, np.nan), n=n, n_failed=np.zeros(mean.shape, dtype=np.int64),
                  better="higher", decimals=2, show_std=False, show_failed=False,
-                 row_keys=[(FRONTEND, "full")] * len(rows), corner="")
+                 row_keys=[(Method.FRONTEND, "full")] * len(rows), corner="")
 
 
 def build_tables(df: pd.DataFrame | None, seg_df: pd.DataFrame | None = None) -> list[Table]:

@@ -4,12 +4,13 @@ rendered once with fixed seeds into the user's cache folder and reused."""
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
+import logging
 from pathlib import Path
 
+from ..atomic import atomic_folder
 from ..runtime import cache_root
+
+log = logging.getLogger(__name__)
 
 #: Bump when the sets below change (a new folder is rendered; old ones are left for the user to delete).
 VERSION = 2
@@ -24,7 +25,7 @@ def embedded_root() -> Path:
     return cache_root() / "embedded" / f"v{VERSION}"
 
 
-def ensure_embedded(echo=None) -> dict[str, Path]:
+def ensure_embedded() -> dict[str, Path]:
     """The street and room dataset folders, rendered first where missing (into a temporary folder, then renamed,
     so an interrupted or concurrent render never leaves a half-written set): -> {"street": path, "room": path}."""
     from ..datasets.synthetic import generate
@@ -33,24 +34,12 @@ def ensure_embedded(echo=None) -> dict[str, Path]:
     out = {}
     for name, specs in (("street", STREET), ("room", ROOM)):
         target = root / name
-        if not (target / ".complete").is_file():
-            if echo:
-                echo(f"rendering the embedded {name} set ({len(specs)} sequences) into {target} (once)")
-            root.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=root))
-            try:
+        if not (target / ".complete").is_file():  # missing, or an incomplete earlier attempt (replaced)
+            log.info("rendering the embedded %s set (%s sequences) into %s (once)", name, len(specs), target)
+            with atomic_folder(target) as tmp:
                 for scene, seed, frames, size in specs:
                     h, w = size or (None, None)
                     generate(scene, tmp, frames=frames, seed=seed, height=h, width=w)
                 (tmp / ".complete").write_text("ok\n")
-                if target.exists():  # an incomplete earlier attempt
-                    shutil.rmtree(target, ignore_errors=True)
-                try:
-                    os.replace(tmp, target)
-                except OSError:  # another process finished first
-                    if not (target / ".complete").is_file():
-                        raise
-            finally:
-                shutil.rmtree(tmp, ignore_errors=True)
         out[name] = target
     return out

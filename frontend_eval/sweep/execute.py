@@ -3,8 +3,6 @@ call, or the ORB baseline snippet by snippet), scored snippet by snippet."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -14,11 +12,13 @@ import numpy as np
 from ..datasets import open_dataset
 from ..datasets.base import image_size
 from ..evaluation.snippets import relative_poses
+from ..evaluation.protocols import Method, Scoring
 from ..frontend.pipeline import run_snippets
-from ..frontend.settings import get_setting
+from ..predictors import make_predictor, predictor_params
 from ..predictors.base import Predictor
+from .layout import RunLayout
 from .metrics import COLUMNS, confusion_rows, keyframe_confusions, miou_of, trajectory_errors
-from .plan import Source, Unit, _predictor_params
+from .plan import Source, Unit
 
 
 @dataclass
@@ -121,14 +121,10 @@ class Context:
         return self._seqs[key]
 
     def predictor(self, si: int, name: str):
-        from ..predictors import make_predictor
-
         key = (si, name)
         if key not in self._predictors:
             src = self.sources[si]
-            params = _predictor_params(src)
-            if src.predictor.startswith("network:") and params.device is None:  # the network runs on --device
-                params = dataclasses.replace(params, device=str(self.device))
+            params = predictor_params(src.predictor, src.config.predictor, str(self.device))  # a network: --device
             self._predictors[key] = CachedPredictions(
                 make_predictor(src.predictor, self.sequence(si, name), params=params))
         return self._predictors[key]
@@ -152,8 +148,9 @@ _NAN_METRICS = dict.fromkeys(("zhou_ate", "zhou_ate_rmse", "sim3_ate", "valid_ra
 
 def _row(unit: Unit, start: int, **values) -> dict:
     """One row of snippets.csv in COLUMNS order: the unit's keys, ``values``, NaN for the metrics not given."""
-    row = {"protocol": unit.protocol, "dataset": unit.dataset, "sequence": unit.sequence,
-           "snippet_length": unit.length, "start": int(start), "method": unit.method, "setting": unit.setting,
+    row = {"protocol": unit.protocol.value, "dataset": unit.dataset, "sequence": unit.sequence,
+           "snippet_length": unit.length, "start": int(start), "method": unit.method.value,
+           "setting": "" if unit.setting is None else unit.setting.name,
            **_NAN_METRICS, **values}
     return {k: row[k] for k in COLUMNS}
 
@@ -168,11 +165,11 @@ def _gt(seq, w):
 
 def run_unit(ctx: Context, unit: Unit, want_figure: bool = False) -> UnitResult:
     """Run and score one unit (see the module docstring)."""
-    if unit.method == "frontend" and unit.protocol == "sequence":
+    if unit.method == Method.FRONTEND and unit.protocol == Scoring.SEQUENCE:
         return _run_sequence(ctx, unit)
-    if unit.method == "frontend":
+    if unit.method == Method.FRONTEND:
         return _run_frontend(ctx, unit, want_figure)
-    if unit.method == "orb_short":
+    if unit.method == Method.ORB_SHORT:
         return _run_orb(ctx, unit)
     raise ValueError(f"unknown method {unit.method!r}")
 
@@ -182,7 +179,7 @@ def _run_frontend(ctx: Context, unit: Unit, want_figure: bool) -> UnitResult:
     seq = ctx.sequence(unit.source, unit.sequence)
     windows = [np.arange(s, s + unit.length) for s in unit.starts]
     t0 = time.perf_counter()
-    results = run_snippets(seq, windows, ctx.predictor(unit.source, unit.sequence), get_setting(unit.setting),
+    results = run_snippets(seq, windows, ctx.predictor(unit.source, unit.sequence), unit.setting,
                            params=src.config.frontend, device=ctx.device, keep_maps=want_figure)
     seconds = (time.perf_counter() - t0) / len(windows)
     rows, seg_rows, traj = [], [], {}
@@ -230,15 +227,13 @@ def _run_orb(ctx: Context, unit: Unit) -> UnitResult:
 def _run_sequence(ctx: Context, unit: Unit) -> UnitResult:
     """A whole sequence end to end (track_sequence: poses, keyframe maps, point cloud under
     RUN/sequences/<dataset>/<sequence>/<setting>/), scored by sim(3) ATE and KITTI t_rel / r_rel."""
-    from pathlib import Path
-
     from ..evaluation.kitti_metrics import kitti_t_rel_r_rel
     from ..track_sequence import track_sequence
 
     src = ctx.sources[unit.source]
     seq = ctx.sequence(unit.source, unit.sequence)
-    out_dir = Path(ctx.run_dir) / "sequences" / unit.key.split("__")[1] / unit.sequence / unit.setting
-    out = track_sequence(seq, get_setting(unit.setting), ctx.predictor(unit.source, unit.sequence), src.config,
+    out_dir = RunLayout(ctx.run_dir).sequence_output(unit.dataset, unit.sequence, unit.setting)
+    out = track_sequence(seq, unit.setting, ctx.predictor(unit.source, unit.sequence), src.config,
                          out_dir, device=ctx.device)
     res = out.result
     w = res.indices

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import logging
 import os
 import shlex
 import socket
@@ -18,13 +19,14 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from .layout import RunLayout
+
+log = logging.getLogger(__name__)
 
 try:  # POSIX; elsewhere only the pid / host record protects the folder
     import fcntl
 except ImportError:  # pragma: no cover - not on Linux / macOS
     fcntl = None
-
-LOCK_NAME = ".lock"
 
 
 class RunLocked(ConfigError):
@@ -48,12 +50,12 @@ def _describe(holder: dict) -> str:
 
 
 class RunLock:
-    """``with RunLock(run_dir, echo=...):`` holds ``run_dir/.lock`` exclusively (RunLocked if another process does)."""
+    """``with RunLock(run_dir):`` holds ``run_dir/.lock`` exclusively (RunLocked if another process does)."""
 
-    def __init__(self, run_dir: str | Path, echo=None, purpose: str = "run"):
-        self.run = Path(run_dir)
-        self.path = self.run / LOCK_NAME
-        self.echo = echo
+    def __init__(self, run_dir: str | Path, purpose: str = "run"):
+        layout = RunLayout(run_dir)
+        self.run = layout.root
+        self.path = layout.lock
         self.purpose = purpose
         self._fd: int | None = None
 
@@ -104,9 +106,8 @@ class RunLock:
             if fcntl is None and _pid_alive(old.get("pid", -1)):  # pragma: no cover - no flock: trust the pid
                 os.close(fd)
                 raise RunLocked(f"{self.path}: {self.run} is in use by {_describe(old)}")
-            if self.echo:
-                self.echo(f"{self.path}: taking over the stale lock of {_describe(old)}: that process is no "
-                          "longer running")
+            log.info("%s: taking over the stale lock of %s: that process is no longer running", self.path,
+                     _describe(old))
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)
         os.write(fd, (json.dumps(me) + "\n").encode("utf-8"))

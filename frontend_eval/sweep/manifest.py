@@ -20,8 +20,8 @@ from pathlib import Path
 import pandas as pd
 
 from ..atomic import atomic_write_text
+from .layout import RunLayout
 
-RUN_MANIFEST = "manifest.json"
 RUN_FORMAT = "frontend-eval/run"
 PART_FORMAT = "frontend-eval/part"
 VERSION = 1
@@ -76,19 +76,14 @@ def check_entry(path: Path, entry: dict) -> str:
 # Parts
 
 
-def part_manifest_path(parts: Path, key: str) -> Path:
-    return Path(parts) / f"{key}.manifest.json"
-
-
-def write_part_manifest(run: Path, key: str, files: dict[str, int | None], config_sha256: str,
+def write_part_manifest(layout: RunLayout, key: str, files: dict[str, int | None], config_sha256: str,
                         inputs_sha256: str) -> Path:
-    """The manifest of one finished unit: ``files`` maps paths relative to ``run`` to their row counts (None for
-    files that are not tables)."""
-    run = Path(run)
+    """The manifest of one finished unit: ``files`` maps paths relative to the run folder to their row counts (None
+    for files that are not tables)."""
     doc = {"format": PART_FORMAT, "version": VERSION, "unit": key, "config_sha256": config_sha256,
            "inputs_sha256": inputs_sha256,
-           "files": {rel: file_entry(run / rel, rows) for rel, rows in files.items()}}
-    return atomic_write_text(part_manifest_path(run / "parts", key), json.dumps(doc, indent=1) + "\n")
+           "files": {rel: file_entry(layout.root / rel, rows) for rel, rows in files.items()}}
+    return atomic_write_text(layout.part_manifest(key), json.dumps(doc, indent=1) + "\n")
 
 
 def read_json(path: Path) -> tuple[dict | None, str]:
@@ -118,48 +113,32 @@ class PartCheck:
         return self.state == "done"
 
 
-def check_part(run: Path, key: str) -> PartCheck:
-    """Verify the unit ``key`` of the RUN folder ``run`` against its manifest."""
-    run = Path(run)
-    mpath = part_manifest_path(run / "parts", key)
+def check_part(layout: RunLayout, key: str) -> PartCheck:
+    """Verify the unit ``key`` of a RUN folder against its manifest."""
+    mpath, rows = layout.part_manifest(key), layout.relative(layout.part_rows(key))
+    name = layout.relative(mpath)
     doc, err = read_json(mpath)
     if doc is None and err == "missing":
-        if (run / "parts" / f"{key}.csv").is_file():
-            return PartCheck(key, "unfinished", f"parts/{key}.csv has no manifest (the unit did not finish, or an "
-                                                "older frontend-eval wrote it)")
+        if layout.part_rows(key).is_file():
+            return PartCheck(key, "unfinished", f"{rows} has no manifest (the unit did not finish, or an older "
+                                                "frontend-eval wrote it)")
         return PartCheck(key, "unfinished")
     if doc is None:
-        return PartCheck(key, "bad", f"parts/{mpath.name}: {err}")
+        return PartCheck(key, "bad", f"{name}: {err}")
     if doc.get("format") != PART_FORMAT or doc.get("unit") != key or not isinstance(doc.get("files"), dict):
-        return PartCheck(key, "bad", f"parts/{mpath.name}: not a manifest of this unit")
-    if f"parts/{key}.csv" not in doc["files"]:
-        return PartCheck(key, "bad", f"parts/{mpath.name}: lists no rows file")
+        return PartCheck(key, "bad", f"{name}: not a manifest of this unit")
+    if rows not in doc["files"]:
+        return PartCheck(key, "bad", f"{name}: lists no rows file")
     for rel, entry in doc["files"].items():
-        problem = check_entry(run / rel, entry)
+        problem = check_entry(layout.root / rel, entry)
         if problem:
             return PartCheck(key, "bad", f"{rel}: {problem}")
     return PartCheck(key, "done")
 
 
-def part_keys_on_disk(parts: Path) -> list[str]:
-    """Unit keys that have a rows file or a manifest under ``parts``."""
-    parts = Path(parts)
-    if not parts.is_dir():
-        return []
-    keys = set()
-    for p in parts.iterdir():
-        name = p.name
-        if name.endswith(".manifest.json"):
-            keys.add(name[: -len(".manifest.json")])
-        elif name.endswith(".csv") and not name.endswith(".seg.csv"):
-            keys.add(name[:-4])
-    return sorted(keys)
-
-
-def remove_part(run: Path, key: str) -> None:
+def remove_part(layout: RunLayout, key: str) -> None:
     """Delete a unit's rows, segmentation counts and manifest (before it is computed again)."""
-    parts = Path(run) / "parts"
-    for p in (part_manifest_path(parts, key), parts / f"{key}.csv", parts / f"{key}.seg.csv"):
+    for p in layout.part_files(key):
         p.unlink(missing_ok=True)
 
 
@@ -171,24 +150,23 @@ def now() -> str:
     return _dt.datetime.now().astimezone().isoformat(timespec="seconds")
 
 
-def write_run_manifest(run: Path, *, status: str, units: list[str], done: int, config_sha256: str,
+def write_run_manifest(layout: RunLayout, *, status: str, units: list[str], done: int, config_sha256: str,
                        inputs_sha256: str, resume_command: str, error: str | None = None,
                        files: dict[str, int] | None = None) -> Path:
     """RUN/manifest.json (see the module docstring); ``files`` maps file names in RUN to their row counts."""
     if status not in STATUSES:
         raise ValueError(f"unknown run status {status!r}")
-    run = Path(run)
     doc = {"format": RUN_FORMAT, "version": VERSION, "status": status, "units_total": len(units),
            "units_done": int(done), "error": error, "resume_command": resume_command,
            "config_sha256": config_sha256, "inputs_sha256": inputs_sha256, "updated": now(),
-           "files": {name: file_entry(run / name, rows) for name, rows in (files or {}).items()},
+           "files": {name: file_entry(layout.root / name, rows) for name, rows in (files or {}).items()},
            "units": list(units)}
-    return atomic_write_text(run / RUN_MANIFEST, json.dumps(doc, indent=1) + "\n")
+    return atomic_write_text(layout.manifest, json.dumps(doc, indent=1) + "\n")
 
 
-def read_run_manifest(run: Path) -> tuple[dict | None, str]:
+def read_run_manifest(layout: RunLayout) -> tuple[dict | None, str]:
     """(RUN/manifest.json, '') or (None, what is wrong: 'missing', unreadable, not a run manifest)."""
-    doc, err = read_json(Path(run) / RUN_MANIFEST)
+    doc, err = read_json(layout.manifest)
     if doc is not None and doc.get("format") != RUN_FORMAT:
         return None, "not a frontend-eval run manifest"
     return doc, err

@@ -60,12 +60,9 @@ def keyframe_confusions(keyframes, gt_labels: dict[int, np.ndarray], n_classes: 
 
 
 def confusion_rows(cm: ConfusionMatrix, labels: str, base: dict) -> list[dict]:
-    """Rows of segmentation.csv for one matrix: tp, fp, fn per class with tp + fp + fn > 0 (as ConfusionMatrix.iou
-    counts them: predictions outside the label range are false negatives)."""
-    m = cm.matrix
-    tp = np.diag(m)
-    fp = m.sum(0) - tp
-    fn = m.sum(1) - tp + cm.invalid_pred
+    """Rows of segmentation.csv for one matrix: ``ConfusionMatrix.counts`` (tp, fp, fn) per class with
+    tp + fp + fn > 0, the classes ``miou_from_counts`` averages over."""
+    tp, fp, fn = cm.counts()
     return [{**base, "labels": labels, "cls": c, "tp": int(tp[c]), "fp": int(fp[c]), "fn": int(fn[c])}
             for c in range(cm.n_classes) if tp[c] + fp[c] + fn[c] > 0]
 

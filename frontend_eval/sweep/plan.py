@@ -9,14 +9,12 @@ from dataclasses import dataclass, field
 from ..config import Config
 from ..datasets import open_dataset
 from ..errors import ConfigError
+from ..evaluation.protocols import Method, Protocol, Scoring, scoring_of
 from ..evaluation.snippets import make_snippets
-from ..frontend.settings import SETTINGS, parse_settings
+from ..frontend.settings import Setting
+from ..predictors import make_predictor, predictor_params
 from ..validation import unique_names
-
-METHODS = ("frontend", "orb_short")  # the front-end under its settings, and the measured ORB baseline
-PROTOCOLS = ("snippets", "sequence")
-#: Snippets up to this length are scored as KITTI odometry is (Zhou ATE, Table I); longer as ScanNet (Table III).
-KITTI_MAX_LENGTH = 5
+from .layout import method_label, safe_name
 
 
 @dataclass(frozen=True)
@@ -41,41 +39,31 @@ class Unit:
     """One batch of work: snippets ``starts`` (each ``length`` frames) of one sequence, one method and setting."""
 
     source: int  # index into the sweep's sources
-    protocol: str  # kitti_snippets | scannet_snippets | sequence
+    protocol: Scoring
     dataset: str  # the source's label
     sequence: str
-    method: str  # frontend | orb_short
-    setting: str  # a setting name for the front-end, '' for a baseline
+    method: Method
+    setting: Setting | None  # the front-end's setting, None for a baseline
     length: int  # frames per snippet (the whole sequence for the sequence protocol)
     starts: tuple[int, ...] = field(default_factory=tuple)
 
     @property
     def key(self) -> str:
         """A file-name-safe name, unique within a run."""
-        who = self.method if not self.setting else f"{self.method}-{self.setting}"
-        return f"{self.protocol}__{_safe(self.dataset)}__{_safe(self.sequence)}__{who}__{self.starts[0]:06d}"
+        where = f"{self.protocol}__{safe_name(self.dataset)}__{safe_name(self.sequence)}"
+        return f"{where}__{method_label(self.method, self.setting)}__{self.starts[0]:06d}"
 
 
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(name))
-
-
-def protocol_of(protocol: str, length: int) -> str:
-    """The scoring protocol: 'sequence', or 'kitti_snippets' for short snippets, 'scannet_snippets' for long."""
-    if protocol == "sequence":
-        return "sequence"
-    return "kitti_snippets" if length <= KITTI_MAX_LENGTH else "scannet_snippets"
-
-
-def parse_methods(spec: str) -> list[str]:
+def parse_methods(spec: str) -> list[Method]:
     """A comma-separated method list, checked (ConfigError naming an unknown one; a repeat warns)."""
     names = [m.strip() for m in spec.split(",") if m.strip()]
+    valid = ", ".join(Method.values())
     if not names:
-        raise ConfigError(f"no method given (valid: {', '.join(METHODS)})")
+        raise ConfigError(f"no method given (valid: {valid})")
     for m in names:
-        if m not in METHODS:
-            raise ConfigError(f"unknown method {m!r} (valid: {', '.join(METHODS)})")
-    return unique_names(names, "method", spec)
+        if m not in Method.values():
+            raise ConfigError(f"unknown method {m!r} (valid: {valid})")
+    return [Method(m) for m in unique_names(names, "method", spec)]
 
 
 def parse_sequences(spec: str | None) -> tuple[str, ...]:
@@ -85,15 +73,10 @@ def parse_sequences(spec: str | None) -> tuple[str, ...]:
     return tuple(unique_names([s.strip() for s in spec.split(",") if s.strip()], "sequence", spec))
 
 
-def plan_units(sources: list[Source], settings: list[str], methods: list[str], protocol: str,
+def plan_units(sources: list[Source], settings: list[Setting], methods: list[Method], protocol: Protocol,
                snippet_length: int | None = None) -> list[Unit]:
     """Every unit of work, in a fixed order; opens each source (DataError on a bad folder, ConfigError on an unknown
     sequence) and checks its predictor against every sequence (e.g. a predictions folder missing frames)."""
-    from ..predictors import make_predictor
-
-    if protocol not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {protocol!r} (valid: {', '.join(PROTOCOLS)})")
-    parse_settings(",".join(settings))
     units: list[Unit] = []
     too_short: list[str] = []  # "name (N frames)" of sequences no snippet fits in
     for si, src in enumerate(sources):
@@ -107,10 +90,9 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
         label = src.label or str(src.root)
         for name in names:
             seq = ds.sequence(name)
-            if "frontend" in methods:
-                params = _predictor_params(src)
-                make_predictor(src.predictor, seq, params=params)  # checks every frame can be served
-            if protocol == "sequence":
+            if Method.FRONTEND in methods:  # checks every frame can be served
+                make_predictor(src.predictor, seq, params=_predictor_params(src))
+            if protocol == Protocol.SEQUENCE:
                 starts_batches = [(0,)]
                 length = len(seq)
             else:
@@ -121,10 +103,10 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
                 bs = ev.batch_size
                 starts_batches = [tuple(starts[i : i + bs]) for i in range(0, len(starts), bs)]
                 length = L
-            proto = protocol_of(protocol, length)
+            proto = scoring_of(protocol, length)
             for batch in starts_batches:  # batch-major: the settings of a batch share its keyframe predictions
                 for method in methods:
-                    for setting in (settings if method == "frontend" else [""]):
+                    for setting in (settings if method == Method.FRONTEND else [None]):
                         units.append(Unit(si, proto, label, name, method, setting, length, batch))
     if too_short and not units:
         raise ConfigError(f"no snippet fits in any sequence: {'; '.join(too_short)} (snippets are valid frames in "
@@ -135,16 +117,9 @@ def plan_units(sources: list[Source], settings: list[str], methods: list[str], p
 
 
 def _predictor_params(src: Source):
-    """The parameters the source's predictor takes: error levels (simulated / sensor), the network options
-    (``config.predictor.network``), else None."""
-    if src.predictor == "simulated":
-        return src.config.predictor.simulated
-    if src.predictor == "sensor":
-        return src.config.predictor.sensor
-    if src.predictor.strip().startswith("network:"):
-        return src.config.predictor.network
-    return None
+    """``predictor_params`` of the source's predictor spec and configuration (the network on its configured
+    device)."""
+    return predictor_params(src.predictor, src.config.predictor)
 
 
-__all__ = ["KITTI_MAX_LENGTH", "METHODS", "PROTOCOLS", "SETTINGS", "Source", "Unit", "parse_methods",
-           "parse_sequences", "plan_units", "protocol_of"]
+__all__ = ["Source", "Unit", "parse_methods", "parse_sequences", "plan_units"]

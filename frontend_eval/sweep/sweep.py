@@ -8,6 +8,7 @@ error, then re-raises it. Only a run whose every unit finished is ``complete``.
 
 from __future__ import annotations
 
+import logging
 import platform
 import signal
 import subprocess
@@ -21,21 +22,26 @@ import yaml
 
 from ..configio import to_dict
 from ..errors import Interrupted, RunInterrupted, describe
+from ..evaluation.protocols import Method, Protocol, Scoring
+from ..frontend.settings import SETTINGS, Setting
 from . import manifest as M
 from .execute import Context, run_unit
 from .fingerprint import sweep_fingerprint
+from .layout import GROUND_TRUTH, POINT_CLOUD, RunLayout, method_label
 from .lock import RunLock
-from .plan import Source, Unit, _safe, plan_units
+from .plan import Source, Unit, plan_units
 from .store import RunStore
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
 class SweepOptions:
     """The command-line choices of a sweep (besides the sources)."""
 
-    settings: tuple[str, ...]
-    methods: tuple[str, ...]
-    protocol: str = "snippets"
+    settings: tuple[Setting, ...]
+    methods: tuple[Method, ...]
+    protocol: Protocol = Protocol.SNIPPETS
     snippet_length: int | None = None
     workers: int = 1
     device: str = "cpu"
@@ -45,8 +51,8 @@ class SweepOptions:
 def resolved_config(sources: list[Source], opts: SweepOptions) -> str:
     """config.yaml of a run: the options and, per source, its folder, predictor and full configuration."""
     doc = {
-        "options": {"settings": list(opts.settings), "methods": list(opts.methods), "protocol": opts.protocol,
-                    "snippet_length": opts.snippet_length},
+        "options": {"settings": [s.name for s in opts.settings], "methods": [m.value for m in opts.methods],
+                    "protocol": opts.protocol.value, "snippet_length": opts.snippet_length},
         "sources": [{"root": str(Path(s.root).resolve()), "kind": s.kind, "label": s.label, "predictor": s.predictor,
                      "sequences": list(s.sequences), "config": to_dict(s.config)} for s in sources],
     }
@@ -147,7 +153,7 @@ def _run_todo(store: RunStore, todo: list[Unit], sources, opts: SweepOptions, fi
     pool.shutdown(wait=True)
 
 
-def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume: bool = False, echo=None,
+def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume: bool = False,
               resume_command: str | None = None):
     """Run every unit not done yet in ``out``, saving each as it finishes; merge; write tables and plots (see the
     module docstring for interruptions and errors). -> (snippets DataFrame, segmentation DataFrame, units run now)."""
@@ -156,15 +162,15 @@ def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume
     units = plan_units(sources, list(opts.settings), list(opts.methods), opts.protocol, opts.snippet_length)
     inputs = sweep_fingerprint(sources, units)
     resume_command = resume_command or f"frontend-eval run ... --resume --out {out}"
-    with RunLock(out, echo=echo), _Signals():
+    with RunLock(out), _Signals():
         store = RunStore(out, resolved_config(sources, opts), versions(opts.device), resume, units, inputs,
-                         resume_command=resume_command, echo=echo)
+                         resume_command=resume_command)
         todo = [u for u in units if not store.done(u)]
-        fig_file = store.out / "figures" / "outlier_mask.npz"
-        figure_unit = None if fig_file.is_file() else next(
-            (u for u in todo if u.method == "frontend" and u.setting == "full" and u.protocol != "sequence"), None)
-        if echo and len(todo) < len(units):
-            echo(f"resuming: {len(units) - len(todo)} of {len(units)} batches already done")
+        figure_unit = None if store.layout.outlier_mask_maps.is_file() else next(
+            (u for u in todo if u.method == Method.FRONTEND and u.setting == SETTINGS["full"]
+             and u.protocol != Scoring.SEQUENCE), None)
+        if len(todo) < len(units):
+            log.info("resuming: %s of %s batches already done", len(units) - len(todo), len(units))
         bar = tqdm(total=sum(len(u.starts) for u in todo), unit="snippet", disable=opts.quiet, desc="sweep",
                    dynamic_ncols=True, file=sys.stderr)
         try:
@@ -177,19 +183,19 @@ def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume
         except BaseException as exc:
             bar.close()
             _close_incomplete(store, "failed", str(exc) or describe(exc))
-            if echo:
-                echo(f"{store.out}: stopped after {len(store.done_keys)} of {len(units)} units, which are kept; the "
-                     f"run and its tables are marked failed (fix what the next line names, then: {resume_command})")
+            log.info("%s: stopped after %s of %s units, which are kept; the run and its tables are marked failed "
+                     "(fix what the next line names, then: %s)", store.out, len(store.done_keys), len(units),
+                     resume_command)
             raise
         bar.close()
         snip, seg = store.merge("complete")
-        write_reports(store.out, snip, seg, _note(store.out))
+        write_reports(store.out, snip, seg, _note(store.layout))
     return snip, seg, len(todo)
 
 
-def _note(run: Path) -> str:
+def _note(layout: RunLayout) -> str:
     """The run manifest's status line ('' when complete)."""
-    doc, _ = M.read_run_manifest(run)
+    doc, _ = M.read_run_manifest(layout)
     return M.status_line(doc) if doc else ""
 
 
@@ -197,34 +203,32 @@ def _close_incomplete(store: RunStore, status: str, error: str | None) -> None:
     """Merge what finished and write the tables marked ``status``; a second failure here never hides the first."""
     try:
         snip, seg = store.merge(status, error)
-        write_reports(store.out, snip, seg, _note(store.out))
+        write_reports(store.out, snip, seg, _note(store.layout))
     except Exception as exc:  # noqa: BLE001 - reported, the original error goes on
-        print(f"warning: {store.out}: could not write the partial tables ({describe(exc)})", file=sys.stderr)
+        log.warning("%s: could not write the partial tables (%s)", store.out, describe(exc))
 
 
-def write_reports(run: Path, snip, seg, note: str = "") -> dict:
+def write_reports(run: str | Path, snip, seg, note: str = "") -> dict:
     """Tables (Markdown, LaTeX, CSV) and plots of a run, from its rows (each table headed by ``note``, e.g.
     'partial: 3 of 10 units', where the run is not complete): -> the tables' paths."""
     from ..reporting import plots, tables
 
-    run = Path(run)
-    paths = tables.write_tables(snip, seg, run / "tables", note=note)
-    fig = run / "figures"
-    fig.mkdir(parents=True, exist_ok=True)
+    lay = RunLayout(run)
+    paths = tables.write_tables(snip, seg, lay.tables, note=note)
+    lay.figures.mkdir(parents=True, exist_ok=True)
     for proto, metric in (("kitti_snippets", "zhou_ate"), ("scannet_snippets", "sim3_ate")):
         if (snip["protocol"] == proto).any():
-            plots.plot_ate_distribution(snip, fig / f"ate_{proto}.png", protocol=proto, metric=metric, log=True)
-    mask = fig / "outlier_mask.npz"
-    if mask.is_file():
-        with np.load(mask) as z:
+            plots.plot_ate_distribution(snip, lay.ate_figure(proto), protocol=proto, metric=metric, log=True)
+    if lay.outlier_mask_maps.is_file():
+        with np.load(lay.outlier_mask_maps) as z:
             d = {k: z[k] for k in z.files}
-        plots.plot_outlier_mask(d["image"], d["prior_mask"], d["inlier_prob"], fig / "outlier_mask.png",
+        plots.plot_outlier_mask(d["image"], d["prior_mask"], d["inlier_prob"], lay.outlier_mask_figure,
                                 title=f"{d['sequence']} frame {int(d['frame'])}")
-    _sequence_plots(run, snip, fig)
+    _sequence_plots(lay, snip)
     return paths
 
 
-def _sequence_plots(run: Path, snip, fig: Path) -> None:
+def _sequence_plots(lay: RunLayout, snip) -> None:
     """Trajectory plot per whole-sequence run (all settings against the ground truth) and the point cloud image."""
     from ..reporting import plots
     from ..reporting.pointcloud import read_ply
@@ -232,21 +236,19 @@ def _sequence_plots(run: Path, snip, fig: Path) -> None:
 
     seq_rows = snip[snip["protocol"] == "sequence"]
     for (dataset, sequence), grp in seq_rows.groupby(["dataset", "sequence"]):
-        base = run / "trajectories" / "sequence" / _safe(dataset) / _safe(sequence)
-        gt_file = base / "gt" / "000000.txt"
+        gt_file = lay.trajectory("sequence", dataset, sequence, GROUND_TRUTH, 0)
         if not gt_file.is_file():
             continue
         _, gt = read_tum_trajectory(gt_file)
         est = {}
         for _, r in grp.iterrows():
-            f = base / f"frontend-{r['setting']}" / "000000.txt"
+            f = lay.trajectory("sequence", dataset, sequence, method_label(Method.FRONTEND, r["setting"]), 0)
             if f.is_file():
                 est[r["setting"]] = read_tum_trajectory(f)[1]
-        plots.plot_trajectories(gt, est, fig / f"trajectory_{_safe(sequence)}.png", title=str(sequence))
+        plots.plot_trajectories(gt, est, lay.trajectory_figure(sequence), title=str(sequence))
         for setting in ("full", *grp["setting"]):
-            ply = run / "sequences" / _safe(dataset) / sequence / setting / "pointcloud.ply"
+            ply = lay.sequence_output(dataset, sequence, setting) / POINT_CLOUD
             if ply.is_file():
                 cloud = read_ply(ply)
-                plots.render_point_cloud(cloud["points"], cloud["colors"],
-                                         fig / f"pointcloud_{_safe(sequence)}_{setting}.png")
+                plots.render_point_cloud(cloud["points"], cloud["colors"], lay.point_cloud_figure(sequence, setting))
                 break

@@ -9,10 +9,11 @@ Deterministic: the initial weights come from ``seed``, and epoch e's sample orde
 from __future__ import annotations
 
 import io
+import logging
 import math
 import os
 import time
-from collections.abc import Callable, Sequence as Seq
+from collections.abc import Sequence as Seq
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -30,6 +31,8 @@ from .depth import DepthTask
 from .params import TrainingParams
 from .semantic import SemanticTask
 from .windows import LabelledFrames, TrainingWindows
+
+log = logging.getLogger(__name__)
 
 __all__ = ["LOG_NAME", "TrainingDiverged", "TrainResult", "epoch_order", "train"]
 
@@ -165,7 +168,6 @@ def train(
     init: str | Path | None = None,
     progress: bool = True,
     data_info: dict | None = None,
-    echo: Callable[[str], None] | None = None,
 ) -> TrainResult:
     """Train the ``model`` ("depth": self-supervised DispNet + mask with PoseNet; "semantic": supervised DispNet)
     on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism).
@@ -202,17 +204,16 @@ def train(
             optimizer.load_state_dict(saved["optimizer"])
         start_epoch, step = int(saved["epoch"]), int(saved["step"])
         rows = _read_log(out_dir, start_epoch)
-        if echo:
-            echo(f"resuming {last} after epoch {start_epoch} (step {step})")
+        log.info("resuming %s after epoch %s (step %s)", last, start_epoch, step)
     else:
-        if resume and echo:
-            echo(f"nothing to resume in {out_dir}: starting a new run")
+        if resume:
+            log.info("nothing to resume in %s: starting a new run", out_dir)
         if init_saved is not None:
             _check_initialisable(init_saved, task, init_saved["path"])
             task.load(init_saved)
             init_info = _init_record(init_saved)
-            if echo:
-                echo(f"initialised from {init_saved['path']} (epoch {init_saved['epoch']}, step {init_saved['step']})")
+            log.info("initialised from %s (epoch %s, step %s)", init_saved["path"], init_saved["epoch"],
+                     init_saved["step"])
     out_dir.mkdir(parents=True, exist_ok=True)
 
     n = len(task.data)
@@ -255,8 +256,7 @@ def train(
         atomic_write_text(out_dir / LOG_NAME, buf.getvalue())
         _write_sample(task, sample, out_dir / "samples" / f"epoch_{epoch + 1:04d}.png",
                       f"{model} network, epoch {epoch + 1}")
-        if echo:
-            shown = {k: v for k, v in row.items() if k not in ("epoch", "step", "learning_rate")}
-            echo(f"epoch {epoch + 1}/{params.epochs}: " + ", ".join(
-                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in shown.items()))
+        shown = {k: v for k, v in row.items() if k not in ("epoch", "step", "learning_rate")}
+        log.info("epoch %s/%s: %s", epoch + 1, params.epochs, ", ".join(
+            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in shown.items()))
     return TrainResult(out_dir, max(params.epochs, start_epoch), step, last, pd.DataFrame(rows))

@@ -5,11 +5,13 @@
 #      synth --no-traffic), then --init from it on the streets with traffic (11, 12); evaluate as in 1;
 #   2. KITTI: train on the 51 real frames of ../shared/data/kitti_odometry_sample (no ground truth used), then run
 #      the front-end on them with the learned predictor, orb_short side by side.
-# Usage: bash results/cnn/run.sh   (from the repository root; CPU; WORK holds the bulky files)
-#        SECTIONS="pretrained" bash results/cnn/run.sh   runs only the named sections (synthetic pretrained kitti)
+# The outputs (and the configs) are under results/cnn.
+# Usage: bash scripts/cnn/run.sh   (from anywhere; CPU; WORK holds the bulky files)
+#        SECTIONS="pretrained" bash scripts/cnn/run.sh   runs only the named sections (synthetic pretrained kitti)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 HERE=results/cnn
+SCRIPTS=scripts/cnn
 WORK=${WORK:-$HOME/.cache/frontend-eval/cnn-experiments}
 SHARED=${SHARED:-../shared/data/kitti_odometry_sample}
 SECTIONS=${SECTIONS:-"synthetic pretrained kitti"}
@@ -33,7 +35,7 @@ if on synthetic; then
   --out "$WORK/ckpt_synthetic" --quiet --resume 2> "$WORK/train_synthetic.log" || { tail "$WORK/train_synthetic.log"; exit 1; }
 grep -E "^epoch|Maximum resident|Elapsed" "$WORK/train_synthetic.log" > $HERE/synthetic/train_log.txt || true
 keep "$WORK/ckpt_synthetic" $HERE/synthetic
-python $HERE/mask_auc.py "$WORK/ckpt_synthetic" "$WORK/test_street" $HERE/synthetic/mask_auc.json
+python $SCRIPTS/mask_auc.py "$WORK/ckpt_synthetic" "$WORK/test_street" $HERE/synthetic/mask_auc.json
 rm -rf "$WORK/run_synthetic"
 frontend-eval run --config $HERE/train_synthetic.yaml --data "$WORK/test_street" --methods frontend \
   --predictor "network:$WORK/ckpt_synthetic" --out "$WORK/run_synthetic" --quiet
@@ -59,7 +61,7 @@ cat "$WORK/train_static.log" "$WORK/train_pretrained.log" | grep -E "^epoch|^ini
   > $HERE/synthetic_pretrained/train_log.txt || true
 keep "$WORK/ckpt_static" $HERE/synthetic_pretrained/pretraining
 keep "$WORK/ckpt_pretrained" $HERE/synthetic_pretrained
-python $HERE/mask_auc.py "$WORK/ckpt_pretrained" "$WORK/test_street" $HERE/synthetic_pretrained/mask_auc.json
+python $SCRIPTS/mask_auc.py "$WORK/ckpt_pretrained" "$WORK/test_street" $HERE/synthetic_pretrained/mask_auc.json
 rm -rf "$WORK/run_pretrained"
 frontend-eval run --config $CFG --data "$WORK/test_street" --methods frontend \
   --predictor "network:$WORK/ckpt_pretrained" --out "$WORK/run_pretrained" --quiet
@@ -86,4 +88,4 @@ elif [ -d "$SHARED" ]; then
 else
   echo "skipping the KITTI experiment: $SHARED is not there" >&2
 fi
-python $HERE/summarise.py
+python $SCRIPTS/summarise.py

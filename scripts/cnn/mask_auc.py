@@ -1,5 +1,5 @@
 """AUC of 1 - the learned outlier mask against the moving-object ground truth (dynamic_gt) over every frame of a
-synthetic street, for a trained checkpoint: python results/cnn/mask_auc.py CKPT DATA OUT_JSON."""
+synthetic street, for a trained checkpoint: python scripts/cnn/mask_auc.py CKPT DATA OUT_JSON."""
 
 from __future__ import annotations
 
