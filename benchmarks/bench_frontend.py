@@ -94,7 +94,8 @@ def main() -> None:
         batched_fps = 4 * args.batch / t_batch
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     out = {"single_stream_fps": single_fps, "batched_fps": batched_fps,
-           "single_stream_fps_best": 4 / single[0][0], "batched_fps_best": 4 * args.batch / batched[0][0], "batch": args.batch, "device": args.device,
+           "single_stream_fps_best": 4 / single[0][0], "batched_fps_best": 4 * args.batch / batched[0][0],
+           "batch": args.batch, "device": args.device,
            "setting": setting.name, "threads": torch.get_num_threads(), "peak_rss_mb": peak_rss_mb,
            "torch": torch.__version__, "malloc_tuned": malloc_tuned, "native_kernels": native.status(),
            "single_stage_ms_per_frame": _ms_per_frame(st_single, 4),
@@ -104,7 +105,8 @@ def main() -> None:
         return
     print(f"front-end ({setting.name}), 5-frame snippets at 128x416, prediction excluded, device {args.device}, "
           f"{out['threads']} threads; native kernels: {out['native_kernels']}")
-    print(f"single stream   {single_fps:8.2f} frames/s (median of {args.repeats}; best {out['single_stream_fps_best']:.2f})")
+    print(f"single stream   {single_fps:8.2f} frames/s (median of {args.repeats}; best "
+          f"{out['single_stream_fps_best']:.2f})")
     print(f"batched (B={args.batch:<3}) {batched_fps:8.2f} frames/s (median of {args.batch_repeats}; best "
           f"{out['batched_fps_best']:.2f})")
     print(f"peak RSS        {peak_rss_mb:8.0f} MiB")

@@ -53,7 +53,8 @@ def main() -> None:
     keep_freed_memory_for_reuse()
     root = street(args.frames)
     src = Source(str(root), "kitti_odometry", load_config("synthetic"), "simulated", label="bench")
-    opts = SweepOptions(tuple(SETTINGS.values()), tuple(parse_methods(args.methods)), workers=args.workers, quiet=args.json)
+    opts = SweepOptions(tuple(SETTINGS.values()), tuple(parse_methods(args.methods)), workers=args.workers,
+                        quiet=args.json)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         snip, _, _ = run_sweep([src], opts, Path(tmp) / "run")

@@ -1,9 +1,11 @@
 """Frames/s of direct image alignment (frontend_eval.frontend.tracking.track) at 128x416.
 
-    python benchmarks/bench_tracking.py [--json] [--batch B ...] [--device cpu|cuda] [--solver gn|lm] [--repeats N] [--threads T]
+    python benchmarks/bench_tracking.py [--json] [--batch B ...] [--device cpu|cuda] [--solver gn|lm] [--repeats N]
+                                        [--threads T]
 
-The pair is the analytic ground-plane + wall scene of tests/test_tracking.py (~1 m forward motion, a, b != 1, 0);
-each batch element starts from its own perturbed guess. Frames/s = B / (median wall time of one track() call); 'best' uses the fastest call (less noise on a shared machine).
+The pair is the analytic ground-plane + wall scene of tests/frontend/test_tracking.py (~1 m forward motion,
+a, b != 1, 0); each batch element starts from its own perturbed guess. Frames/s = B / (median wall time of one
+track() call); 'best' uses the fastest call (less noise on a shared machine).
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: tests/ is a package
 
-from test_tracking import K_KITTI, T_KF_F_TRUE, make_pair, pose, pose_errors
+from tests.frontend.test_tracking import K_KITTI, T_KF_F_TRUE, make_pair, pose, pose_errors
 
 from frontend_eval.frontend.tracking import TrackingParams, track
 
@@ -27,7 +29,10 @@ from frontend_eval.frontend.tracking import TrackingParams, track
 def _inputs(B: int, device: str):
     """B copies of the scene pair with B different initial guesses: -> (I_f, I_kf, mu, K, T_init)."""
     I_kf, I_f, mu, _, _ = make_pair()
-    rep = lambda x: x.float()[None].expand(B, *x.shape).contiguous().to(device)
+
+    def rep(x):
+        return x.float()[None].expand(B, *x.shape).contiguous().to(device)
+
     T_true = torch.linalg.inv(T_KF_F_TRUE)
     inits = []
     for i in range(B):

@@ -118,11 +118,14 @@ def evaluate(gt_path: str, est_path: str, fmt: str, snippet_length: int, max_dif
 
     click.echo(f"poses matched: {len(gt)} ({fmt})")
     click.echo(f"snippets of {snippet_length} frames: {result['n_snippets']}"
-               + (f" ({result['n_failed_snippets']} undefined, not averaged in)" if result["n_failed_snippets"] else ""))
+               + (f" ({result['n_failed_snippets']} undefined, not averaged in)" if result["n_failed_snippets"]
+                  else ""))
     if result["zhou_status"] != "ok":
         click.echo(f"Zhou ATE {result['zhou_status']}: {result['zhou_reason']}")
-    click.echo(f"Zhou ATE (SfMLearner)   mean {fmt_num(result['zhou_ate_mean'])}  std {fmt_num(result['zhou_ate_std'])}")
-    click.echo(f"Zhou ATE, true RMSE     mean {fmt_num(result['zhou_ate_rmse_mean'])}  std {fmt_num(result['zhou_ate_rmse_std'])}")
+    click.echo(f"Zhou ATE (SfMLearner)   mean {fmt_num(result['zhou_ate_mean'])}  "
+               f"std {fmt_num(result['zhou_ate_std'])}")
+    click.echo(f"Zhou ATE, true RMSE     mean {fmt_num(result['zhou_ate_rmse_mean'])}  "
+               f"std {fmt_num(result['zhou_ate_rmse_std'])}")
     for label, r in (("sim(3)", sim3), ("SE(3) ", se3)):
         if r.status == "ok":
             extra = f"  (scale {r.scale:.6f})" if label == "sim(3)" else ""

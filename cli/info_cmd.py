@@ -23,7 +23,7 @@ def info(root: str, kind: str | None, height: int | None, width: int | None, as_
 
     \b
     Examples:
-      frontend-eval info ../shared/data/kitti_odometry_sample
+      frontend-eval info ~/data/kitti_odometry
       frontend-eval info /data/scannet/scans --kind scannet --json
     """
     from frontend_eval.datasets import open_dataset
@@ -44,7 +44,8 @@ def info(root: str, kind: str | None, height: int | None, width: int | None, as_
     header = f"{'sequence':<28} {'frames':>6} {'HxW':>9} {'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8}  ground truth"
     click.echo(header)
     for s in infos:
-        gt = [k for k, flag in (("poses", s["has_poses"]), ("depth", s["has_depth"]), ("semantics", s["has_semantics"])) if flag]
+        gt = [k for k, flag in (("poses", s["has_poses"]), ("depth", s["has_depth"]), ("semantics", s["has_semantics"]))
+              if flag]
         click.echo(
             f"{s['name']:<28} {s['frames']:>6} {str(s['height']) + 'x' + str(s['width']):>9} "
             f"{s['fx']:>9.3f} {s['fy']:>9.3f} {s['cx']:>8.3f} {s['cy']:>8.3f}  {', '.join(gt) or 'none'}"

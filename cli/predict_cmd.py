@@ -29,6 +29,45 @@ def _source_of(predictor, params) -> dict:
     return src
 
 
+def _check_same_source(meta_path: Path, src: dict) -> None:
+    """DataError unless the folder's prediction.json records predictions of source ``src`` (a resumable folder)."""
+    from frontend_eval.errors import DataError
+
+    try:
+        old = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DataError(meta_path, f"cannot read ({exc.__class__.__name__}: {exc}); pass --overwrite to "
+                                   f"replace this folder's predictions") from None
+    if old.get("source") != src:
+        raise DataError(meta_path, f"holds predictions of another source ({old.get('source')}), not "
+                                   f"{src}: pass --overwrite to replace them, or choose another --out")
+
+
+def _write_frames(predictor, seq, todo: list[int], chunk: int, has_probs: bool, folder: Path, quiet: bool) -> None:
+    """Predict frames ``todo`` of ``seq``, ``chunk`` at a time, and write their files into ``folder`` (a progress
+    bar over the whole sequence unless ``quiet``); DataError when class probabilities come for some frames only."""
+    from tqdm import tqdm
+
+    from frontend_eval.errors import DataError
+    from frontend_eval.predictors.files import write_frame
+
+    bar = tqdm(total=len(seq), initial=len(seq) - len(todo), unit="frame", desc=seq.name, disable=quiet,
+               dynamic_ncols=True, leave=False)
+    try:
+        for s in range(0, len(todo), chunk):
+            idx = todo[s : s + chunk]
+            pred = predictor.predict(seq, idx)
+            if (pred.class_probs is not None) != has_probs:
+                raise DataError(folder, f"predictor {predictor.name} gave class probabilities for some frames "
+                                        f"but not others (frame {idx[0]})")
+            for k, i in enumerate(idx):
+                write_frame(folder, i, pred.inv_depth[k].numpy(), pred.inlier_prob[k].numpy(),
+                            None if pred.class_probs is None else pred.class_probs[k].numpy())
+            bar.update(len(idx))
+    finally:
+        bar.close()
+
+
 @click.command()
 @click.option("--data", "root", type=click.Path(file_okay=False, path_type=str), required=True, help="Dataset folder.")
 @click.option("--sequences", default=None, help="Comma-separated sequence names (default: all).")
@@ -71,13 +110,11 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
       frontend-eval predict --data /tmp/s --predictor network:runs/train_depth --out /tmp/pred
       frontend-eval run --data /tmp/s --predictor files:/tmp/pred
     """
-    from tqdm import tqdm
-
     from frontend_eval import __version__
     from frontend_eval.atomic import atomic_write_text, writable_folder
-    from frontend_eval.errors import ConfigError, DataError
+    from frontend_eval.errors import ConfigError
     from frontend_eval.predictors import make_predictor, predictor_params
-    from frontend_eval.predictors.files import frame_files, write_frame
+    from frontend_eval.predictors.files import frame_files
     from frontend_eval.runtime import resolve_device
 
     dev = resolve_device(device)
@@ -109,14 +146,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
         has_probs = predictor.predict_frame(seq, 0).class_probs is not None  # decides the files a frame gets
         src = {**source, "resolution": [int(seq.height), int(seq.width)], "class_probs": has_probs}
         if meta_path.is_file() and not overwrite:
-            try:
-                old = json.loads(meta_path.read_text(encoding="utf-8"))
-            except (OSError, ValueError) as exc:
-                raise DataError(meta_path, f"cannot read ({exc.__class__.__name__}: {exc}); pass --overwrite to "
-                                           f"replace this folder's predictions") from None
-            if old.get("source") != src:
-                raise DataError(meta_path, f"holds predictions of another source ({old.get('source')}), not "
-                                           f"{src}: pass --overwrite to replace them, or choose another --out")
+            _check_same_source(meta_path, src)
         todo = [i for i in range(len(seq))
                 if overwrite or not all(p.is_file() for p in frame_files(folder, i, has_probs))]
         n_written = len(todo)
@@ -128,21 +158,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
         if hasattr(predictor, "provenance"):
             meta["networks"] = {k: v for k, v in predictor.provenance().items() if k in ("depth", "semantic")}
         atomic_write_text(meta_path, json.dumps(meta, indent=2) + "\n")
-        bar = tqdm(total=len(seq), initial=len(seq) - len(todo), unit="frame", desc=seq.name, disable=quiet,
-                   dynamic_ncols=True, leave=False)
-        try:
-            for s in range(0, len(todo), chunk):
-                idx = todo[s : s + chunk]
-                pred = predictor.predict(seq, idx)
-                if (pred.class_probs is not None) != has_probs:
-                    raise DataError(folder, f"predictor {predictor.name} gave class probabilities for some frames "
-                                            f"but not others (frame {idx[0]})")
-                for k, i in enumerate(idx):
-                    write_frame(folder, i, pred.inv_depth[k].numpy(), pred.inlier_prob[k].numpy(),
-                                None if pred.class_probs is None else pred.class_probs[k].numpy())
-                bar.update(len(idx))
-        finally:
-            bar.close()
+        _write_frames(predictor, seq, todo, chunk, has_probs, folder, quiet)
         meta.update(complete=True, frames_written=n_written)
         atomic_write_text(meta_path, json.dumps(meta, indent=2) + "\n")
         summary.append((seq.name, n_written, len(seq) - n_written, folder))

@@ -16,7 +16,8 @@ from .common import handle_errors
               help="Number of frames (at most 100000, where memory becomes the limit; refused up front, too, when "
                    "OUT's disk has less free space than the render would write).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (same seed, same bytes).")
-@click.option("--height", type=click.IntRange(min=16), default=None, help="Image height (default 128 street, 240 room).")
+@click.option("--height", type=click.IntRange(min=16), default=None,
+              help="Image height (default 128 street, 240 room).")
 @click.option("--width", type=click.IntRange(min=16), default=None, help="Image width (default 416 street, 320 room).")
 @click.option("--name", default=None, help="Sequence name (default: <scene>_s<seed>).")
 @click.option("--traffic/--no-traffic", default=True, show_default=True,

@@ -64,4 +64,5 @@ def train(config_path, root, sequences, kind, model, epochs, steps_per_epoch, de
     info = {"root": str(root), "sequences": [s.name for s in seqs], "frames": int(sum(len(s) for s in seqs))}
     result = run_training(model, seqs, params, out_dir, device=device, resume=resume, init=init, progress=not quiet,
                           data_info=info)
-    click.echo(f"{result.epochs} epochs, {result.steps} steps; wrote {result.checkpoint} and {result.out_dir}/losses.csv")
+    click.echo(f"{result.epochs} epochs, {result.steps} steps; wrote {result.checkpoint} and "
+               f"{result.out_dir}/losses.csv")

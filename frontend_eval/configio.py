@@ -21,44 +21,67 @@ def _field_types(cls) -> dict[str, Any]:
     return {f.name: hints.get(f.name, Any) for f in dataclasses.fields(cls)}
 
 
+def _coerce_bool(value: Any, where: str, source: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    raise ConfigError(f"{source}: '{where}' must be true or false, got {value!r}")
+
+
+def _coerce_int(value: Any, where: str, source: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+        raise ConfigError(f"{source}: '{where}' must be an integer, got {value!r}")
+    return int(value)
+
+
+def _coerce_float(value: Any, where: str, source: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{source}: '{where}' must be a number, got {value!r}")
+    return float(value)
+
+
+def _coerce_str(value: Any, where: str, source: str) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(f"{source}: '{where}' must be a string, got {value!r}")
+    return value
+
+
+#: The scalar field types and their coercions, tried in this order (by identity: ``tp is bool``).
+_SCALARS = ((bool, _coerce_bool), (int, _coerce_int), (float, _coerce_float), (str, _coerce_str))
+
+
+def _coerce_dataclass(value: Any, tp: Any, where: str, source: str) -> Any:
+    if isinstance(value, tp):
+        return value
+    if not isinstance(value, dict):
+        raise ConfigError(f"{source}: '{where}' must be a mapping, got {value!r}")
+    return from_dict(tp, value, source=source, prefix=where + ".")
+
+
+def _coerce_tuple(value: Any, tp: Any, where: str, source: str) -> tuple:
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{source}: '{where}' must be a list, got {value!r}")
+    args = typing.get_args(tp)
+    item = args[0] if args else Any
+    if item is Any:
+        return tuple(value)
+    return tuple(_coerce(v, item, f"{where}[{i}]", source) for i, v in enumerate(value))
+
+
 def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
     """``value`` as type ``tp`` (int, float, bool, str, tuple, nested dataclass); ConfigError naming the key."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
-        if isinstance(value, tp):
-            return value
-        if not isinstance(value, dict):
-            raise ConfigError(f"{source}: '{where}' must be a mapping, got {value!r}")
-        return from_dict(tp, value, source=source, prefix=where + ".")
+        return _coerce_dataclass(value, tp, where, source)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
         return _coerce(value, args[0], where, source)
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(f"{source}: '{where}' must be true or false, got {value!r}")
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
-            raise ConfigError(f"{source}: '{where}' must be an integer, got {value!r}")
-        return int(value)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{source}: '{where}' must be a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{source}: '{where}' must be a string, got {value!r}")
-        return value
+    for scalar, coerce in _SCALARS:
+        if tp is scalar:
+            return coerce(value, where, source)
     if tp is tuple or origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{source}: '{where}' must be a list, got {value!r}")
-        args = typing.get_args(tp)
-        item = args[0] if args else Any
-        if item is Any:
-            return tuple(value)
-        return tuple(_coerce(v, item, f"{where}[{i}]", source) for i, v in enumerate(value))
+        return _coerce_tuple(value, tp, where, source)
     return value
 
 

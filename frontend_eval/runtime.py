@@ -34,8 +34,8 @@ def keep_freed_memory_for_reuse(mmap_threshold: int = 32 << 20, trim_threshold: 
     Eager torch on the CPU allocates a fresh tensor for nearly every op; by default glibc maps each block above
     ~128 KiB-32 MiB anew and unmaps it on free, so ops on batches of images pay page faults on first touch.
     Measured on 2 cores: elementwise ops on (16, 128, 416) float32 tensors 10-20 % faster, single images unchanged
-    (glibc's dynamic threshold already adapts to those). Process-wide and idempotent; a no-op (returns False) where the C library is not glibc. The CLI calls it; the
-    library does not change the process on import."""
+    (glibc's dynamic threshold already adapts to those). Process-wide and idempotent; a no-op (returns False) where
+    the C library is not glibc. The CLI calls it; the library does not change the process on import."""
     global _MALLOC_TUNED
     if _MALLOC_TUNED:
         return True

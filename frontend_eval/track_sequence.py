@@ -52,7 +52,8 @@ def frame_range(sequence: Sequence, start: int, frames: int | None) -> np.ndarra
         raise ConfigError(f"--start {start} is outside sequence {sequence.name!r} with {n} frames")
     stop = n if frames is None else start + frames
     if frames is not None and (frames < 2 or stop > n):
-        raise ConfigError(f"--frames {frames} from --start {start} does not fit sequence {sequence.name!r} ({n} frames)")
+        raise ConfigError(f"--frames {frames} from --start {start} does not fit sequence {sequence.name!r} "
+                          f"({n} frames)")
     idx = np.arange(start, stop)
     if not sequence.valid[idx].all():
         bad = int(idx[~sequence.valid[idx]][0])
@@ -62,8 +63,9 @@ def frame_range(sequence: Sequence, start: int, frames: int | None) -> np.ndarra
 
 def _write_keyframe(folder: Path, kf: KeyframeMap, T_w_c0: np.ndarray, K: np.ndarray) -> None:
     """One keyframe's maps as NNNNNN.npz (frame index in the sequence)."""
-    arrays = {"mu": kf.mu, "sigma2": kf.sigma2, "inlier_prob": kf.inlier_prob, "prior_inlier_prob": kf.prior_inlier_prob,
-              "prior_mu": kf.prior_mu, "T_w_kf": T_w_c0 @ kf.T_c0_kf, "K": K, "index": np.int64(kf.index)}
+    arrays = {"mu": kf.mu, "sigma2": kf.sigma2, "inlier_prob": kf.inlier_prob,
+              "prior_inlier_prob": kf.prior_inlier_prob, "prior_mu": kf.prior_mu, "T_w_kf": T_w_c0 @ kf.T_c0_kf,
+              "K": K, "index": np.int64(kf.index)}
     if kf.raw_labels is not None:
         arrays["raw_labels"] = kf.raw_labels
         arrays["fused_labels"] = kf.fused_labels

@@ -31,7 +31,8 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
     for k, s in data_lines(path, "trajectory file"):
         vals = parse_float_row(s, path, k, finite=False)
         if vals.size != 12:
-            raise DataError(path, f"expected 12 numbers (KITTI pose row), found {vals.size}{_format_hint(vals.size)}", k)
+            raise DataError(path, f"expected 12 numbers (KITTI pose row), found {vals.size}"
+                                  f"{_format_hint(vals.size)}", k)
         if not np.all(np.isfinite(vals)):
             raise DataError(path, "pose row has non-finite values", k)
         rows.append(pose_from_3x4_row(vals))
@@ -91,7 +92,8 @@ def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     for k, s in data_lines(path, "trajectory file"):
         vals = parse_float_row(s.replace(",", " "), path, k, finite=False)
         if vals.size != 8:
-            raise DataError(path, f"expected 8 numbers (TUM: t tx ty tz qx qy qz qw), found {vals.size}{_format_hint(vals.size)}", k)
+            raise DataError(path, f"expected 8 numbers (TUM: t tx ty tz qx qy qz qw), found {vals.size}"
+                                  f"{_format_hint(vals.size)}", k)
         if not np.all(np.isfinite(vals)):
             raise DataError(path, "trajectory row has non-finite values", k)
         q = vals[[7, 4, 5, 6]]
@@ -146,7 +148,8 @@ def write_tum_trajectory(path: str | Path, timestamps: np.ndarray, poses: np.nda
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def associate(t_first: np.ndarray, t_second: np.ndarray, max_difference: float = 0.02, offset: float = 0.0) -> list[tuple[int, int]]:
+def associate(t_first: np.ndarray, t_second: np.ndarray, max_difference: float = 0.02,
+              offset: float = 0.0) -> list[tuple[int, int]]:
     """TUM associate.py: all pairs with |a - (b + offset)| < max_difference, taken greedily by increasing
     difference, each timestamp used once; returned as index pairs sorted by the first timestamp."""
     a = np.asarray(t_first, dtype=np.float64)

@@ -9,7 +9,7 @@ import numbers
 import warnings
 from enum import Enum
 
-__all__ = ["Choice", "check_number", "unique_names"]
+__all__ = ["Choice", "check_number", "check_rules", "unique_names"]
 
 
 class Choice(str, Enum):
@@ -85,3 +85,13 @@ def check_number(name: str, value, *, gt=None, ge=None, lt=None, le=None, intege
         ok = ok and (lt is None or v < lt) and (le is None or v <= le)
     if not ok:
         raise ValueError(f"{name} must be {rule} ({what}), got {value!r}")
+
+
+def check_rules(obj, rules, message: str = "{name} must be {rule}, got {value!r}") -> None:
+    """ValueError for the first of ``rules``, ``(name, rejects, rule)`` triples checked in order, whose
+    ``rejects(value)`` holds for the attribute ``name`` of ``obj``: ``message`` filled in with that name, the
+    ``rule`` (what the value must be, in words) and the value. An exception ``rejects`` raises passes through."""
+    for name, rejects, rule in rules:
+        value = getattr(obj, name)
+        if rejects(value):
+            raise ValueError(message.format(name=name, rule=rule, value=value))

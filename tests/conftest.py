@@ -1,16 +1,14 @@
-"""Fixtures shared by the whole suite: where ``../shared`` lies (once), and the device the tests compute on.
+"""Fixtures shared by the whole suite: the device the tests compute on (paths and skip markers: tests/support).
 
 ``pytest --device cuda`` runs every test that takes the ``device`` fixture on the GPU (the torch path, which is
-the GPU path); the default is the CPU. Data under ``../shared`` is optional: tests that need it skip, naming what
-is missing (a user's clone has no ``../shared``).
+the GPU path); the default is the CPU. ``-m pipeline`` selects the end-to-end tests (CI runs them a second time
+with ``FRONTEND_EVAL_NATIVE=0``).
 """
 
 from __future__ import annotations
 
 import pytest
 import torch
-
-from tests.support import SHARED
 
 
 def pytest_addoption(parser):
@@ -24,11 +22,3 @@ def device(request) -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         pytest.skip(f"--device {dev} given but torch sees no CUDA device")
     return dev
-
-
-@pytest.fixture(scope="session")
-def shared():
-    """The ``../shared`` folder beside this checkout (skips when it is absent)."""
-    if not SHARED.is_dir():
-        pytest.skip(f"{SHARED} not found: ../shared is not beside this clone")
-    return SHARED

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
-
 from frontend_eval.cli.main import main
+
 from frontend_eval.errors import ConfigError, DataError
 
 
@@ -243,7 +243,8 @@ def test_valid_parameters_still_load_and_iterations_are_ints():
 
     for name in ("kitti", "scannet", "synthetic"):
         assert load_config(name).frontend.tracking.iterations == (20, 20, 15, 10)
-    cfg = config_from_dict({"frontend": {"tracking": {"iterations": [5, 0, 3.0, 1], "max_translation_jump": float("inf")},
+    cfg = config_from_dict({"frontend": {"tracking": {"iterations": [5, 0, 3.0, 1],
+                                                      "max_translation_jump": float("inf")},
                                          "depth_search": {"ncc_threshold": -1.0}}})
     its = cfg.frontend.tracking.iterations
     assert its == (5, 0, 3, 1) and all(type(v) is int for v in its)

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 import frontend_eval.config as C
+from tests.support import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 tomllib = pytest.importorskip("tomllib")
 
 
@@ -24,7 +23,8 @@ def test_every_package_is_listed_and_the_cli_is_inside_our_namespace():
     st = pyproject()["tool"]["setuptools"]
     listed = set(st["packages"])
     on_disk = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "frontend_eval").rglob("__init__.py")}
-    assert listed == on_disk | {"frontend_eval.cli"}, f"pyproject lists {sorted(listed ^ (on_disk | {'frontend_eval.cli'}))} wrongly"
+    expected = on_disk | {"frontend_eval.cli"}
+    assert listed == expected, f"pyproject lists {sorted(listed ^ expected)} wrongly"
     assert st["package-dir"]["frontend_eval.cli"] == "cli" and (REPO / "cli" / "__init__.py").is_file()
     assert not any(p == "cli" or p.startswith("cli.") for p in listed)
     assert pyproject()["project"]["scripts"]["frontend-eval"] == "frontend_eval.cli.main:main"

@@ -14,7 +14,6 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-
 from frontend_eval.cli.main import main
 
 COMMITTED = Path(__file__).resolve().parents[1] / "results" / "embedded" / "snippets.csv"

@@ -7,9 +7,9 @@ Per snippet of L >= 2 gray images:
    ratio test, one to one (``match``);
 2. frames 0 and k (``init_frame``, default 1: the first pair; with ``wait_for_parallax`` the next frame is tried
    while the pair shows no translation, as ORB-SLAM's initialiser waits): a translation check
-   (``rotation_only_flow``: identical frames and pure rotations fail here), essential matrix by RANSAC (MAGSAC++ by default), ``recoverPose``
-   (cheirality) and triangulation of the inlier matches (``initialise``, ``triangulate``); frame k's translation has
-   unit length, which is the snippet's one scale;
+   (``rotation_only_flow``: identical frames and pure rotations fail here), essential matrix by RANSAC (MAGSAC++ by
+   default), ``recoverPose`` (cheirality) and triangulation of the inlier matches (``initialise``,
+   ``triangulate``); frame k's translation has unit length, which is the snippet's one scale;
 3. every other frame in order: PnP by RANSAC against the triangulated points (``pnp``), the 2D-3D matches found
    through frames 0 and k's keypoints of the points and through the nearest solved frame's inliers; then (with
    ``bundle_adjust``, the default) a bundle adjustment of all frames solved so far and the points, as ORB-SLAM's
@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..validation import check_rules
+
 __all__ = ["BaselineResult", "Features", "OrbShortParams", "bundle_adjust", "detect", "initialise", "match",
            "orb_short", "pnp", "rotation_only_flow", "triangulate"]
 
@@ -45,6 +47,30 @@ _ESSENTIAL_METHODS = {"magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC}
 _SCALE_WEIGHT = 100.0  # bundle adjustment's gauge residual weight x (|t_1| - 1), px per unit (any |t_1| fits equally)
 _FAR = 1e4  # recoverPose's cheirality test ignores points farther than this many baselines (its default, 50, drops
 #             most correct points of a forward-moving pair); triangulate() filters by parallax instead
+
+
+# OrbShortParams' checks, (field, rejects(value), what it must be) in the order they run; _MESSAGE shows the value
+# as str() (the method name: as repr())
+_MESSAGE = "{name} must be {rule}, got {value}"
+_COUNT_RULES = tuple((name, lambda v: int(v) < 1, ">= 1") for name in (
+    "n_features", "n_levels", "min_matches", "ransac_iterations", "min_inliers", "min_points", "pnp_iterations",
+    "min_pnp_inliers", "ba_iterations"))
+_ORB_RULES = (
+    ("scale_factor", lambda v: not v > 1, "> 1"),
+    ("fast_threshold", lambda v: not 0 < v < 255, "in (0, 255)"),
+)
+_METHOD_RULES = (
+    ("essential_method", lambda v: v not in _ESSENTIAL_METHODS, f"one of {', '.join(_ESSENTIAL_METHODS)}"),
+)
+_ESTIMATION_RULES = (
+    ("ratio", lambda v: not 0 < v <= 1, "in (0, 1]"),
+    ("max_hamming", lambda v: not 0 <= v <= 256, "in [0, 256]"),
+    ("confidence", lambda v: not 0 < v < 1, "in (0, 1)"),
+    *((name, lambda v: not v > 0, "> 0") for name in ("ransac_px", "pnp_reproj_px", "ba_huber_px")),
+    ("min_flow_px", lambda v: not v >= 0, ">= 0"),
+    ("min_parallax_deg", lambda v: not 0 <= v < 90, "in [0, 90)"),
+    ("min_pnp_inliers", lambda v: v < 4, ">= 4 (PnP needs 4 points)"),
+)
 
 
 @dataclass(frozen=True)
@@ -65,7 +91,8 @@ class OrbShortParams:
     #                                 snippets: 30 ScanNet-like frames whose first pair moved < 2 px), -
     essential_method: str = "magsac"  # essential-matrix estimator: 'magsac' (OpenCV USAC MAGSAC++) or 'ransac' (classic
     #                                   RANSAC); on the KITTI sample 'ransac' at 1 px picked a wrong translation
-    #                                   direction (> 10 deg off) on 4 of 50 frame pairs and 'magsac' at 0.5 px on none, -
+    #                                   direction (> 10 deg off) on 4 of 50 frame pairs and 'magsac' at 0.5 px on
+    #                                   none, -
     ransac_px: float = 0.5  # essential-matrix RANSAC threshold (MAGSAC: its upper bound): epipolar distance, px
     confidence: float = 0.999  # RANSAC confidence of the essential matrix and of PnP, probability
     ransac_iterations: int = 1000  # most essential-matrix RANSAC iterations, count
@@ -87,35 +114,13 @@ class OrbShortParams:
     seed: int = 0  # cv2.setRNGSeed before the RANSAC calls (determinism), -
 
     def __post_init__(self):
-        positive_ints = ("n_features", "n_levels", "min_matches", "ransac_iterations", "min_inliers", "min_points",
-                         "pnp_iterations", "min_pnp_inliers", "ba_iterations")
-        for name in positive_ints:
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        check_rules(self, _COUNT_RULES, _MESSAGE)
         if int(self.init_frame) == 0:
-            raise ValueError("init_frame must name a frame other than frame 0 (1 = the first pair, -1 = the last frame)")
-        if not self.scale_factor > 1:
-            raise ValueError(f"scale_factor must be > 1, got {self.scale_factor}")
-        if not 0 < self.fast_threshold < 255:
-            raise ValueError(f"fast_threshold must be in (0, 255), got {self.fast_threshold}")
-        if self.essential_method not in _ESSENTIAL_METHODS:
-            raise ValueError(f"essential_method must be one of {', '.join(_ESSENTIAL_METHODS)}, got "
-                             f"{self.essential_method!r}")
-        if not 0 < self.ratio <= 1:
-            raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
-        if not 0 <= self.max_hamming <= 256:
-            raise ValueError(f"max_hamming must be in [0, 256], got {self.max_hamming}")
-        if not 0 < self.confidence < 1:
-            raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
-        for name in ("ransac_px", "pnp_reproj_px", "ba_huber_px"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.min_flow_px >= 0:
-            raise ValueError(f"min_flow_px must be >= 0, got {self.min_flow_px}")
-        if not 0 <= self.min_parallax_deg < 90:
-            raise ValueError(f"min_parallax_deg must be in [0, 90), got {self.min_parallax_deg}")
-        if self.min_pnp_inliers < 4:
-            raise ValueError(f"min_pnp_inliers must be >= 4 (PnP needs 4 points), got {self.min_pnp_inliers}")
+            raise ValueError("init_frame must name a frame other than frame 0 "
+                             "(1 = the first pair, -1 = the last frame)")
+        check_rules(self, _ORB_RULES, _MESSAGE)
+        check_rules(self, _METHOD_RULES)  # the name quoted
+        check_rules(self, _ESTIMATION_RULES, _MESSAGE)
 
 
 @dataclass
@@ -359,9 +364,9 @@ def initialise(f0: Features, f1: Features, K: np.ndarray, params: OrbShortParams
     sel = np.flatnonzero(np.ravel(mask) > 0)  # every inlier: triangulate() applies its own cheirality test
     flow = rotation_only_flow(K, p0[sel], p1[sel])
     if flow < params.min_flow_px:
-        raise _NoParallax(f"frame {k}: its {len(sel)} essential-matrix inliers move only {flow:.2f} px (90th percentile) "
-                       f"beyond a pure rotation (need {params.min_flow_px:g}): frames 0 and {k} differ by a rotation "
-                       "alone, translation and structure are undetermined")
+        raise _NoParallax(f"frame {k}: its {len(sel)} essential-matrix inliers move only {flow:.2f} px "
+                          f"(90th percentile) beyond a pure rotation (need {params.min_flow_px:g}): frames 0 and {k} "
+                          "differ by a rotation alone, translation and structure are undetermined")
     X, keep, parallax = triangulate(K, R, t, p0[sel], p1[sel], params)
     n_pts = int(keep.sum())
     if n_pts < params.min_points:

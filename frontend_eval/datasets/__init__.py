@@ -98,6 +98,7 @@ def open_dataset(root: str | Path, kind: str | None = None, size: tuple[int, int
     module, cls, allowed = _READERS[kind]
     unknown = sorted(set(options) - set(allowed))
     if unknown:
-        raise ConfigError(f"unknown option(s) for {kind}: {', '.join(unknown)} (allowed: {', '.join(allowed) or 'none'})")
+        raise ConfigError(f"unknown option(s) for {kind}: {', '.join(unknown)} "
+                          f"(allowed: {', '.join(allowed) or 'none'})")
     reader = getattr(importlib.import_module(f".{module}", __name__), cls)
     return reader(root, size=default_size(kind) if size is None else size, **options)

@@ -371,7 +371,8 @@ def pose_from_3x4_row(row: np.ndarray) -> np.ndarray:
 
 
 def data_lines(path: Path, what: str = "file"):
-    """(1-based line number, stripped text) of every non-empty, non-'#' line; DataError naming the file when unreadable."""
+    """(1-based line number, stripped text) of every non-empty, non-'#' line; DataError naming the file when
+    unreadable."""
     path = Path(path)
     if not path.is_file():
         raise DataError(path, f"{what} is missing")
@@ -379,7 +380,8 @@ def data_lines(path: Path, what: str = "file"):
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise DataError(path, f"cannot read {what} as text ({exc.__class__.__name__})") from None
-    return [(k, s.strip()) for k, s in enumerate(text.splitlines(), start=1) if s.strip() and not s.strip().startswith("#")]
+    return [(k, s.strip()) for k, s in enumerate(text.splitlines(), start=1)
+            if s.strip() and not s.strip().startswith("#")]
 
 
 def numbered_files(folder: Path, suffixes: tuple[str, ...] = (".png",), contiguous: bool = True) -> list[Path]:
@@ -398,7 +400,8 @@ def numbered_files(folder: Path, suffixes: tuple[str, ...] = (".png",), contiguo
     if contiguous and len(ids) != ids[-1] + 1:
         missing = next(k for k in range(ids[-1] + 1) if k not in found)
         ref = found[ids[0]]
-        raise DataError(folder / f"{missing:0{len(ref.stem)}d}{ref.suffix}", f"image missing from the numbering 0..{ids[-1]}")
+        raise DataError(folder / f"{missing:0{len(ref.stem)}d}{ref.suffix}",
+                        f"image missing from the numbering 0..{ids[-1]}")
     return [found[k] for k in ids]
 
 
@@ -414,5 +417,6 @@ def read_label(path: Path, hw: tuple[int, int]) -> np.ndarray:
     """A single-channel integer label PNG (uint8 or uint16) at ``hw``, resized nearest, dtype kept."""
     img = read_image(path, cv2.IMREAD_UNCHANGED)
     if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
-        raise DataError(path, f"label image must be single-channel uint8/uint16, found {img.dtype} with shape {img.shape}")
+        raise DataError(path, f"label image must be single-channel uint8/uint16, found {img.dtype} with shape "
+                              f"{img.shape}")
     return resize_nearest(img, hw)

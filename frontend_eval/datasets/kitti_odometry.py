@@ -39,7 +39,8 @@ KITTI_FRAME_PERIOD_S = 0.1  # KITTI records at about 10 Hz
 
 
 def read_calib(path: Path, text_keys: tuple[str, ...] = ()) -> dict[str, tuple[np.ndarray, int]]:
-    """A KITTI calibration file, 'key: numbers' a line -> {key: (values, 1-based line)}; keys in text_keys are skipped."""
+    """A KITTI calibration file, 'key: numbers' a line -> {key: (values, 1-based line)}; keys in text_keys are
+    skipped."""
     path = Path(path)
     out: dict[str, tuple[np.ndarray, int]] = {}
     for k, s in data_lines(path, "calibration file"):
@@ -54,7 +55,8 @@ def read_calib(path: Path, text_keys: tuple[str, ...] = ()) -> dict[str, tuple[n
 
 
 def calib_matrix(calib: dict[str, tuple[np.ndarray, int]], key: str, path: Path, shape: tuple[int, int]) -> np.ndarray:
-    """calib[key] reshaped row-major to ``shape``; DataError naming the file (and line) when absent or the wrong size."""
+    """calib[key] reshaped row-major to ``shape``; DataError naming the file (and line) when absent or the wrong
+    size."""
     if key not in calib:
         raise DataError(path, f"no {key!r} entry (found: {', '.join(calib) or 'none'})")
     vals, line = calib[key]
@@ -140,7 +142,8 @@ class GroundTruthFolders:
         self.dynamic_dir = folder / "dynamic_gt" if (folder / "dynamic_gt").is_dir() else None
 
     def load(self, stem: str) -> dict:
-        """depth (float32 m), semantics (uint8 trainId, others -> 255), dynamic (bool) for one frame; None where absent."""
+        """depth (float32 m), semantics (uint8 trainId, others -> 255), dynamic (bool) for one frame; None where
+        absent."""
         out: dict = {"depth": None, "semantics": None, "dynamic": None}
         if self.depth_dir is not None:
             out["depth"] = read_depth(self.depth_dir / f"{stem}.png", self.depth_divisor, self.hw)
@@ -193,7 +196,8 @@ class KittiOdometrySequence(Sequence):
             if len(poses) < n:
                 raise DataError(self.pose_file, f"{len(poses)} pose rows for {n} frames in {self.image_dir}")
             if len(poses) > n:
-                warnings.warn(f"{self.pose_file}: {len(poses)} pose rows for {n} frames; using the first {n}", UserWarning, stacklevel=2)
+                warnings.warn(f"{self.pose_file}: {len(poses)} pose rows for {n} frames; using the first {n}",
+                              UserWarning, stacklevel=2)
             poses = poses[:n]
             if apply_camera_offset:
                 poses = poses @ np.linalg.inv(camera_offset(P))

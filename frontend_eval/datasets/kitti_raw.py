@@ -91,7 +91,8 @@ def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def cam_imu_transform(cam_to_cam: Path, velo_to_cam: Path, imu_to_velo: Path, camera: int) -> np.ndarray:
-    """T_camk_imu = Tk · R_rect_00 · T_cam0unrect_velo · T_velo_imu, Tk = translation x = P_rect_0k[0,3]/P_rect_0k[0,0]."""
+    """T_camk_imu = Tk · R_rect_00 · T_cam0unrect_velo · T_velo_imu,
+    Tk = translation x = P_rect_0k[0,3]/P_rect_0k[0,0]."""
     cc = read_calib(cam_to_cam, text_keys=("calib_time",))
     P = calib_matrix(cc, f"P_rect_0{camera}", cam_to_cam, (3, 4))
     R_rect = np.eye(4)
@@ -115,7 +116,8 @@ def parse_kitti_timestamp(text: str, path: Path, line: int) -> float:
         if frac and not frac.isdigit():
             raise ValueError
     except ValueError:
-        raise DataError(path, f"cannot parse timestamp {s[:40]!r} (expected 'YYYY-MM-DD HH:MM:SS.fffffffff')", line) from None
+        raise DataError(path, f"cannot parse timestamp {s[:40]!r} (expected 'YYYY-MM-DD HH:MM:SS.fffffffff')",
+                        line) from None
     return t0 + f
 
 
@@ -240,7 +242,8 @@ class KittiRawDataset(Dataset):
                 if p.is_dir() and "_drive_" in p.name:
                     self.folders[p.name] = p
         if not self.folders:
-            raise DataError(self.root, "not a KITTI raw root: expected DATE/calib_cam_to_cam.txt and DATE/DATE_drive_XXXX_sync/ folders")
+            raise DataError(self.root, "not a KITTI raw root: expected DATE/calib_cam_to_cam.txt and "
+                                       "DATE/DATE_drive_XXXX_sync/ folders")
 
     def _open(self, name: str, folder: Path) -> KittiRawSequence:
         return KittiRawSequence(folder, folder.parent, self.size, self.camera)

@@ -207,7 +207,8 @@ class ScanNetSequence(Sequence):
         path = self.depth_dir / f"{fid}.png"
         img = read_image(path)
         if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
-            raise DataError(path, f"depth image must be single-channel uint16, found {img.dtype} with shape {img.shape}")
+            raise DataError(path, f"depth image must be single-channel uint16, found {img.dtype} with shape "
+                                  f"{img.shape}")
         if self.K_depth is None:
             d = resize_nearest(img, (self.height, self.width))
         else:
@@ -236,7 +237,8 @@ class ScanNetSequence(Sequence):
             "source_height": int(self.src_hw[0]),
             "invalid_poses": int((~self.valid).sum()),
             "depth_registration": "K_depth·K_color⁻¹" if self.K_depth is not None else "same field of view (resized)",
-            "label_map": str(self.label_tsv) if self.label_tsv is not None else ("nyu40 ids" if self.label_dir else None),
+            "label_map": (str(self.label_tsv) if self.label_tsv is not None
+                          else ("nyu40 ids" if self.label_dir else None)),
             "timestamps": "frame number / 30 Hz",
         })
         return inf

@@ -60,7 +60,8 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
 
 
 def camera_from_name(name: str) -> str:
-    """'freiburg1/2/3' from a folder name containing freiburgN or frN (e.g. rgbd_dataset_freiburg1_xyz), else 'default'."""
+    """'freiburg1/2/3' from a folder name containing freiburgN or frN (e.g. rgbd_dataset_freiburg1_xyz), else
+    'default'."""
     m = re.search(r"(?:freiburg|fr)([123])(?![0-9])", name.lower())
     return f"freiburg{m.group(1)}" if m else "default"
 
@@ -161,7 +162,8 @@ class TumRgbdSequence(Sequence):
             "source_height": int(self.src_hw[0]),
             "intrinsics_source": self.intrinsics_source,
             "frames_without_pose": int((~self.valid).sum()),
-            "frames_without_depth": (sum(d is None for d in self.depth_files) if self.depth_files is not None else None),
+            "frames_without_depth": (sum(d is None for d in self.depth_files) if self.depth_files is not None
+                                     else None),
         })
         return inf
 

@@ -31,7 +31,7 @@ class BatchState:
     prior: DepthState  # (B,H,W) each: the keyframe's prior μ0, σ0², α0, β0 (§IV-A)
     prior_mu: Tensor  # (B,H,W) the predicted inverse depth, 1/m
     probs_raw: Tensor | None  # (B,C,H,W) the keyframe's predicted class probabilities P(O = c | I_j)
-    probs_fused: Tensor | None  # (B,C,H,W) P(c | I_0..j), propagated and fused (eq. 10)
+    probs_fused: Tensor | None  # (B,C,H,W) P(c | I_0..j), propagated and fused (eq. 9)
     kf_frame: list[int]  # (B,) position of the keyframe in its snippet
     frames_since_kf: Tensor  # (B,) int64 CPU: frames tracked against the keyframe
     ab: Tensor  # (B,2) float32 affine (a, b) of the last tracked frame against the keyframe: the next frame's start

@@ -32,7 +32,8 @@ from frontend_eval.frontend.chunking import chunk_size
 from frontend_eval.frontend.depth_filter import search_range, tau2_one_pixel
 from frontend_eval.frontend.params import PatchDepth
 
-__all__ = ["DepthSearchResult", "candidate_inv_depths", "discrete_depth_search", "discrete_depth_search_reference"]
+__all__ = ["DepthSearchResult", "SearchOptions", "candidate_inv_depths", "discrete_depth_search",
+           "discrete_depth_search_reference"]
 
 _OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
 _N_PATCH = float(len(_OFFSETS))
@@ -48,6 +49,26 @@ class DepthSearchResult(NamedTuple):
     best_ncc: Tensor
     tau2: Tensor
     failed_match: Tensor | None = None
+
+
+class SearchOptions(NamedTuple):
+    """The search's settings: discrete_depth_search's keyword arguments but a, b and cpu_chunk_pixels (its defaults;
+    discrete_depth_search_reference takes them by keyword too, with n_samples 16 unless given)."""
+
+    n_samples: int = 8
+    min_inv_depth: float = 1e-3
+    ncc_threshold: float = 0.5
+    min_patch_std: float = 0.01
+    zero_mean: bool = True
+    patch_depth: PatchDepth | str = PatchDepth.PER_PIXEL
+    require_full_range: bool = False
+    tau_lambda_px: float = 1.0
+    n_sigma: float = 2.0
+    backend: Backend | None = None
+
+    def checked(self) -> SearchOptions:
+        """These options with patch_depth parsed (ValueError naming the allowed names)."""
+        return self._replace(patch_depth=PatchDepth.parse(self.patch_depth, "discrete_depth_search: patch_depth"))
 
 
 def _shift(x: Tensor, dy: int, dx: int, fill) -> Tensor:
@@ -104,31 +125,14 @@ def _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples: int):
     return I_kf, I_f.to(dtype), T_f_kf.to(dtype), K.to(dtype), a_t * I_kf + b_t
 
 
-def discrete_depth_search_reference(
-    I_kf: Tensor,
-    I_f: Tensor,
-    mu: Tensor,
-    sigma: Tensor,
-    T_f_kf: Tensor,
-    K: Tensor,
-    a=1.0,
-    b=0.0,
-    n_samples: int = 16,
-    min_inv_depth: float = 1e-3,
-    ncc_threshold: float = 0.5,
-    min_patch_std: float = 0.01,
-    zero_mean: bool = True,
-    patch_depth: PatchDepth | str = PatchDepth.PER_PIXEL,
-    require_full_range: bool = False,
-    tau_lambda_px: float = 1.0,
-    n_sigma: float = 2.0,
-    backend: Backend | None = None,
-) -> DepthSearchResult:
+def discrete_depth_search_reference(I_kf: Tensor, I_f: Tensor, mu: Tensor, sigma: Tensor, T_f_kf: Tensor, K: Tensor,
+                                    a=1.0, b=0.0, **options) -> DepthSearchResult:
     """Reference implementation of discrete_depth_search (one warp and nine shifted copies per candidate; both
     patch_depth modes). Slow but plain; the fast path is checked against it.
 
     Paper eq. (6) by gridding μ ± 2σ: I_kf, I_f (B,H,W) gray, μ, σ (B,H,W) keyframe inverse depth (1/m),
-    T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W).
+    T_f_kf (B,4,4) keyframe→frame, K (B,3,3), a, b affine (float or (B,)) -> DepthSearchResult of (B,H,W);
+    options: the fields of SearchOptions by keyword (n_samples 16 unless given).
 
     No measurement where: the keyframe patch leaves the keyframe image; its std (of I_kf, intensity units) is below
     min_patch_std; no candidate has all nine projections inside I_f and in front of the camera (with
@@ -136,7 +140,13 @@ def discrete_depth_search_reference(
     Cost: n_samples full-image warps (×9 for patch_depth="centre"); memory O(B·H·W), independent of n_samples.
     τ² comes from tau2_one_pixel (on ``backend``, default select_backend(device of μ)).
     """
-    patch_depth = PatchDepth.parse(patch_depth, "discrete_depth_search: patch_depth")
+    opts = SearchOptions(**{"n_samples": 16, **options}).checked()
+    return _reference_search(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, opts)
+
+
+def _reference_search(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, o: SearchOptions) -> DepthSearchResult:
+    """discrete_depth_search_reference with its options checked."""
+    n_samples, min_patch_std, patch_depth = o.n_samples, o.min_patch_std, o.patch_depth
     I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples)
     dtype, dev = mu.dtype, mu.device
     B, H, W = mu.shape
@@ -153,7 +163,7 @@ def discrete_depth_search_reference(
     textured = raw_var >= min_patch_std**2
     var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
 
-    lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
+    lo, hi = search_range(mu, sigma, o.min_inv_depth, o.n_sigma)
     rho = candidate_inv_depths(lo, hi, n_samples)  # (n, B, H, W)
     if patch_depth == PatchDepth.CENTRE:
         Kinv = torch.linalg.inv(Km)
@@ -169,14 +179,14 @@ def discrete_depth_search_reference(
             warped, valid = _warp(I_f, X, T, Km)
             f_patch = [(_shift(warped, dy, dx, 0.0), _shift(valid, dy, dx, False)) for dy, dx in _OFFSETS]
         else:
-            f_patch = [_warp(I_f, X + ray_off[o] / rho_k[..., None], T, Km) for o in _OFFSETS]
+            f_patch = [_warp(I_f, X + ray_off[off] / rho_k[..., None], T, Km) for off in _OFFSETS]
         s_b = sum(v for v, _ in f_patch)
         s_bb = sum(v * v for v, _ in f_patch)
         s_ab = sum(p * v for p, (v, _) in zip(kf_patch, f_patch))
         valid_k = border.clone()
         for _, ok in f_patch:
             valid_k &= ok
-        ncc_k = _ncc(s_a, s_b, s_ab, s_aa, s_bb, zero_mean, var_floor)
+        ncc_k = _ncc(s_a, s_b, s_ab, s_aa, s_bb, o.zero_mean, var_floor)
         ncc_k = torch.where(valid_k, ncc_k, torch.full_like(ncc_k, -float("inf")))
         better = ncc_k > best
         best = torch.where(better, ncc_k, best)
@@ -184,15 +194,20 @@ def discrete_depth_search_reference(
         all_valid &= valid_k
 
     any_valid = torch.isfinite(best)
-    has = any_valid & textured & border & (best >= ncc_threshold)
-    if require_full_range:
+    has = any_valid & textured & border & (best >= o.ncc_threshold)
+    if o.require_full_range:
         has &= all_valid
-    tau2 = tau2_one_pixel(mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma,
-                          backend=backend)
+    tau2 = _tau2(mu, sigma, T, Km, o)
     measurement = torch.where(has, best_rho, mu)
     best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
-    failed_match = any_valid & textured & border & (best < ncc_threshold)
+    failed_match = any_valid & textured & border & (best < o.ncc_threshold)
     return DepthSearchResult(measurement, has, best_ncc, tau2, failed_match)
+
+
+def _tau2(mu: Tensor, sigma: Tensor, T: Tensor, K: Tensor, o: SearchOptions) -> Tensor:
+    """τ² of the measurements (tau2_one_pixel with the search's options): (B,H,W)."""
+    return tau2_one_pixel(mu, sigma, T, K, tau_lambda_px=o.tau_lambda_px, min_inv_depth=o.min_inv_depth,
+                          n_sigma=o.n_sigma, backend=o.backend)
 
 
 def _box3(x: Tensor) -> Tensor:
@@ -307,46 +322,62 @@ def discrete_depth_search(
     backend (default: select_backend(device of μ)): where its kernels apply, the whole search (and τ²) runs in one
     native pass per element (native.depth_search), the CPU fast path of the torch code below.
     """
-    patch_depth = PatchDepth.parse(patch_depth, "discrete_depth_search: patch_depth")
-    backend = backend or select_backend(mu.device)
+    opts = SearchOptions(n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean, patch_depth,
+                         require_full_range, tau_lambda_px, n_sigma, backend).checked()
+    opts = opts._replace(backend=backend or select_backend(mu.device))
+    return _search(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, opts, cpu_chunk_pixels)
+
+
+def _search(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, o: SearchOptions, cpu_chunk_pixels: int) -> DepthSearchResult:
+    """discrete_depth_search with its options checked and o.backend chosen: on the CPU's torch path in cache-sized
+    pieces of the batch (same numbers), the reference for patch_depth="centre", else the kernels or the torch code."""
     B, H, W = mu.shape
     c = chunk_size(B, H * W, mu.device, cpu_chunk_pixels)
-    if c < B and not backend.kernels_apply(mu):  # cache-sized pieces of the batch for the torch path (same numbers)
+    if c < B and not o.backend.kernels_apply(mu):
         def part(x, s):
             return x[s : s + c] if torch.is_tensor(x) and x.dim() > 0 else x
 
-        pieces = [discrete_depth_search(
-            I_kf[s : s + c], I_f[s : s + c], mu[s : s + c], sigma[s : s + c], T_f_kf[s : s + c], K[s : s + c],
-            part(a, s), part(b, s), n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean, patch_depth,
-            require_full_range, tau_lambda_px, n_sigma, cpu_chunk_pixels=0, backend=backend) for s in range(0, B, c)]
+        pieces = [_search(I_kf[s : s + c], I_f[s : s + c], mu[s : s + c], sigma[s : s + c], T_f_kf[s : s + c],
+                          K[s : s + c], part(a, s), part(b, s), o, 0) for s in range(0, B, c)]
         return DepthSearchResult(*(torch.cat(x) for x in zip(*pieces)))
-    if patch_depth == PatchDepth.CENTRE:
-        return discrete_depth_search_reference(
-            I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples, min_inv_depth, ncc_threshold, min_patch_std, zero_mean,
-            patch_depth, require_full_range, tau_lambda_px, n_sigma, backend)
-    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, n_samples)
-    dtype, dev = mu.dtype, mu.device
-    B, H, W = mu.shape
+    if o.patch_depth == PatchDepth.CENTRE:
+        return _reference_search(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, o)
+    I_kf, I_f, T, Km, I_kf_aff = _prepare(I_kf, I_f, mu, sigma, T_f_kf, K, a, b, o.n_samples)
     if H < 3 or W < 3:
         raise ValueError(f"discrete_depth_search: images of {H}x{W} have no interior pixel")
-    var_floor = (1e-2 * min_patch_std) ** 2 * _N_PATCH if min_patch_std > 0 else 1e-12
+    var_floor = (1e-2 * o.min_patch_std) ** 2 * _N_PATCH if o.min_patch_std > 0 else 1e-12
     full_support = _N_PATCH - 1e-4  # all nine samples with their whole 2x2 support inside I_f
-    if backend.kernels_apply(I_kf, I_f, mu, sigma):  # everything below in one pass per element
-        ab = np.stack([np.broadcast_to(np.asarray(torch.as_tensor(x, dtype=torch.float64).cpu()), (B,))
-                       for x in (a, b)], 1)
-        Mg, ktg = _ray_maps(T, Km, _grid_normaliser(H, W))
-        Mp, ktp = _ray_maps(T, Km)
-        out = native.depth_search(I_kf, I_f, mu, sigma, ab, Mg, ktg, Mp, ktp, n_samples, zero_mean,
-                                  require_full_range, min_inv_depth, n_sigma, ncc_threshold, min_patch_std, var_floor,
-                                  full_support, tau_lambda_px, 1e-6, 1e8)
-        return DepthSearchResult(*out)
+    if o.backend.kernels_apply(I_kf, I_f, mu, sigma):  # everything below in one pass per element
+        return _native_search(I_kf, I_f, mu, sigma, T, Km, a, b, o, var_floor, full_support)
+    return _torch_search(I_kf, I_f, mu, sigma, T, Km, I_kf_aff, o, var_floor, full_support)
 
+
+def _native_search(I_kf, I_f, mu, sigma, T, Km, a, b, o: SearchOptions, var_floor: float,
+                   full_support: float) -> DepthSearchResult:
+    """The per-pixel search and τ² in one native pass per element (native.depth_search)."""
+    B, H, W = mu.shape
+    ab = np.stack([np.broadcast_to(np.asarray(torch.as_tensor(x, dtype=torch.float64).cpu()), (B,))
+                   for x in (a, b)], 1)
+    Mg, ktg = _ray_maps(T, Km, _grid_normaliser(H, W))
+    Mp, ktp = _ray_maps(T, Km)
+    out = native.depth_search(I_kf, I_f, mu, sigma, ab, Mg, ktg, Mp, ktp, o.n_samples, o.zero_mean,
+                              o.require_full_range, o.min_inv_depth, o.n_sigma, o.ncc_threshold, o.min_patch_std,
+                              var_floor, full_support, o.tau_lambda_px, 1e-6, 1e8)
+    return DepthSearchResult(*out)
+
+
+def _torch_search(I_kf, I_f, mu, sigma, T, Km, I_kf_aff, o: SearchOptions, var_floor: float,
+                  full_support: float) -> DepthSearchResult:
+    """The per-pixel search in torch: keyframe patch sums, the candidates (_candidate_loop), the measurement."""
+    dtype, dev = mu.dtype, mu.device
+    B, H, W = mu.shape
+    n_samples, zero_mean = o.n_samples, o.zero_mean
     # keyframe patch sums on the interior (candidate independent) and the texture test
     kf = _box3(torch.stack([I_kf_aff, I_kf_aff * I_kf_aff, I_kf, I_kf * I_kf], dim=1))
     s_a, s_aa = kf[:, 0], kf[:, 1]
     raw_mean = kf[:, 2] / _N_PATCH
     raw_var = (kf[:, 3] / _N_PATCH - raw_mean * raw_mean).clamp_min(0.0)
-    textured = _full(raw_var >= min_patch_std**2, False)
+    textured = _full(raw_var >= o.min_patch_std**2, False)
     tiny = torch.finfo(dtype).tiny
     if zero_mean:
         s_a9 = s_a / _N_PATCH
@@ -358,27 +389,26 @@ def discrete_depth_search(
     Nrm = torch.from_numpy(_grid_normaliser(H, W)).to(dev, dtype)
     P, kt = geometry.projected_rays(T, Km, H, W, Nrm)
 
-    lo, hi = search_range(mu, sigma, min_inv_depth, n_sigma)
+    lo, hi = search_range(mu, sigma, o.min_inv_depth, o.n_sigma)
     span = hi - lo
     best_int, idx, worst = _candidate_loop(I_kf_aff, inv_sd_a, s_a9 if zero_mean else None, I_f, lo, span, P, kt,
-                                           n_samples, var_floor, full_support, require_full_range)
+                                           n_samples, var_floor, full_support, o.require_full_range)
     any_valid_int = best_int > -1.0 - 1e-3
     all_valid = None
-    if require_full_range:
+    if o.require_full_range:
         all_valid = _full(worst > -1.0 - 1e-3, False)
     frac = idx.to(dtype) / (n_samples - 1)
     best_rho = _interior(lo) + frac * _interior(span)
 
     best = _full(torch.where(any_valid_int, best_int, torch.full_like(best_int, -float("inf"))), -float("inf"))
     any_valid = torch.isfinite(best)
-    has = any_valid & textured & (best >= ncc_threshold)
+    has = any_valid & textured & (best >= o.ncc_threshold)
     if all_valid is not None:
         has &= all_valid
-    tau2 = tau2_one_pixel(mu, sigma, T, Km, tau_lambda_px=tau_lambda_px, min_inv_depth=min_inv_depth, n_sigma=n_sigma,
-                          backend=backend)
+    tau2 = _tau2(mu, sigma, T, Km, o)
     rho_full = mu.clone()
     rho_full[:, 1:-1, 1:-1] = best_rho
     measurement = torch.where(has, rho_full, mu)
     best_ncc = torch.where(any_valid, best, torch.full_like(best, float("nan")))
-    failed_match = any_valid & textured & (best < ncc_threshold)
+    failed_match = any_valid & textured & (best < o.ncc_threshold)
     return DepthSearchResult(measurement, has, best_ncc, tau2, failed_match)

@@ -150,7 +150,7 @@ def insert_keyframes(st: BatchState, i: int, I_f: Tensor, sel: Tensor, predictor
     """Algorithm 1, "insert a keyframe (I_i)" and "fuse the semantic class probabilities between the last keyframe
     and this keyframe", for every snippet b with sel[b] (B,) bool: frame i (image I_f (B,H,W), its tracked pose)
     becomes the keyframe, its prediction gives the prior (keyframe_depth_prior), and the last keyframe's class
-    probabilities, propagated with its latest μ and the relative pose, are fused with the new ones (eq. 10)."""
+    probabilities, propagated with its latest μ and the relative pose, are fused with the new ones (eq. 9)."""
     dev = st.I_kf.device
     sel_dev = sel.to(dev)
     sel_idx = [int(b) for b in torch.nonzero(sel).flatten()]

@@ -100,8 +100,10 @@ def check_iterations(iterations, levels: int) -> tuple[int, ...]:
 class KeyframeParams:
     """Keyframe insertion (paper §IV-A) and keyframe criteria (§IV-E)."""
 
-    sigma0_ratio: float = 0.1  # sigma0 = sigma0_ratio * mu0: prior std of inverse depth as a fraction of the prediction, -
-    alpha0_plus_beta0: float = 10.0  # alpha0 + beta0: Beta prior pseudo-count (its mean alpha0/(alpha0+beta0) = mask), -
+    sigma0_ratio: float = 0.1  # sigma0 = sigma0_ratio * mu0: prior std of inverse depth as a fraction of the
+    #                            prediction, -
+    alpha0_plus_beta0: float = 10.0  # alpha0 + beta0: Beta prior pseudo-count (its mean alpha0/(alpha0+beta0) =
+    #                                  mask), -
     mask_eps: float = 1e-3  # the mask is clipped to [eps, 1 - eps] so that alpha0, beta0 > 0, probability
     max_frames: int = 10  # N: insert a keyframe once this many frames were tracked against the current one, frames
     min_valid_ratio: float = 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
@@ -122,7 +124,8 @@ class DepthSearchParams:
     n_samples: int = 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: float = 2.0  # half-width of the search range in sigma, -
     ncc_threshold: float = 0.5  # best NCC below this gives no measurement (REMODE: 0.5), -
-    min_patch_std: float = 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no measurement, [0,1]
+    min_patch_std: float = 0.01  # keyframe 3x3 patches with a smaller intensity std are textureless: no
+    #                              measurement, [0,1]
     patch_depth: PatchDepth = PatchDepth.PER_PIXEL  # 'per_pixel': every patch pixel takes the same step of its own
     #                                 range (the paper's "whole patch discretised together"); 'centre': the centre's
     #                                 depth (9x slower), -
@@ -162,7 +165,8 @@ class PosteriorParams:
 class SemanticParams:
     """Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion)."""
 
-    min_inlier_prob: float = 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
+    min_inlier_prob: float = 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated,
+    #                               prob.
 
     def __post_init__(self):
         """ValueError naming the field when a value is outside its range."""
@@ -188,7 +192,8 @@ class FrontendParams:
         """ValueError naming the field when a value is outside its range."""
         if not isinstance(self.constant_motion, bool):
             raise ValueError(f"constant_motion must be true or false, got {self.constant_motion!r}")
-        if isinstance(self.initial_forward_guesses, (str, bytes)) or not hasattr(self.initial_forward_guesses, "__len__"):
+        guesses = self.initial_forward_guesses
+        if isinstance(guesses, (str, bytes)) or not hasattr(guesses, "__len__"):
             raise ValueError(f"initial_forward_guesses must be a list of numbers, got {self.initial_forward_guesses!r}")
         for i, g in enumerate(self.initial_forward_guesses):
             check_number(f"initial_forward_guesses[{i}]", g, gt=0)

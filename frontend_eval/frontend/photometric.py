@@ -40,8 +40,8 @@ def huber_loss(r: Tensor, delta: float) -> Tensor:
 
 
 def huber_weight(r: Tensor, delta: float) -> Tensor:
-    """The iteratively re-weighted least-squares weight of the Huber norm (the paper's §IV "Pose Estimation", as in
-    DSO), ρ'(r)/r = min(1, δ/|r|), as δ / max(|r|, δ): (...) -> (...)."""
+    """The iteratively re-weighted least-squares weight of eq. (5)'s Huber norm (the paper's §IV "Pose Estimation",
+    as in DSO), ρ'(r)/r = min(1, δ/|r|), as δ / max(|r|, δ): (...) -> (...)."""
     return r.abs().clamp_min_(delta).reciprocal_().mul_(delta)  # = delta / max(|r|, delta), one temporary
 
 

@@ -9,10 +9,10 @@ probabilities of the last keyframe are propagated onto it and fused (SemanticFus
 Algorithm 1, line by line:
   insert a keyframe (I_1)                     predict_keyframes, keyframe_depth_prior, BatchState.start
   estimate T_i against the keyframe           track_frame (constant-motion guess, eq. 5 direct alignment)
-  update the depth map of the keyframe        search_keyframe_depth (eq. 8 NCC grid search)   [P.U.]
+  update the depth map of the keyframe        search_keyframe_depth (eq. 6 NCC grid search)   [P.U.]
   update α, β, μ, σ of every keyframe pixel   update_keyframe_depth (Vogiatzis & Hernández)   [P.U.]
   the keyframe criteria are satisfied         keyframe_due (§IV-E, plus a tracking failure)
-  insert a keyframe (I_i); fuse semantics     close_keyframes, insert_keyframes (eq. 10)
+  insert a keyframe (I_i); fuse semantics     close_keyframes, insert_keyframes (eq. 9)
 
 Poses are returned relative to each snippet's first frame (``T_c0_c``, camera-to-first-camera). Keyframes are
 inserted per snippet, so the B elements of a batch may switch keyframes at different frames; every tensor op runs
@@ -42,6 +42,7 @@ from .depth_filter import update_posterior
 from .depth_search import DepthSearchResult, discrete_depth_search
 from .keyframes import close_keyframes, insert_keyframes, keyframe_depth_prior, keyframe_due, predict_keyframes
 from .params import DepthSearchParams, FrontendParams, PosteriorParams
+from .pyramid import median_depth, valid_inverse_depth
 from .settings import Setting
 from .tracking import TrackingResult, constant_motion_guess, track
 
@@ -93,23 +94,15 @@ class SnippetResult:
         return int(self.is_keyframe.sum())
 
 
-def _median_depth(mu: np.ndarray) -> float:
-    """The lower median (as torch.median) of the depth 1/μ over the pixels with finite μ > 0; 1 where none."""
-    v = mu[np.isfinite(mu) & (mu > 0)]
-    if v.size == 0:
-        return 1.0
-    d = np.float32(1.0) / v
-    k = (d.size - 1) // 2
-    return float(np.partition(d, k)[k])
-
-
 def _forward_guesses(T_init: Tensor, mu: Tensor, fractions) -> Tensor | None:
     """Extra initial guesses for a frame with no motion history (the first tracked frame of a snippet):
     translations along the keyframe's optical axis of f x median scene depth for each f in ``fractions`` (like DSO's
     multiple motion guesses; a forward-moving camera is otherwise often caught in a local minimum): -> (C,B,4,4)."""
     if not fractions:
         return None
-    med = mu.new_tensor([_median_depth(m) for m in mu.detach().cpu().numpy()])
+    mu_cpu = mu.detach().cpu()  # on the CPU: the same numbers whatever the device
+    med = median_depth(mu_cpu, valid_inverse_depth(mu_cpu))  # lower median of 1/μ over usable μ, NaN where none
+    med = torch.where(torch.isnan(med), torch.ones_like(med), med).to(mu.device)  # 1 where none
     guesses = []
     for f in fractions:
         T = T_init.clone()
@@ -162,9 +155,9 @@ def track_frame(st: BatchState, i: int, I_f: Tensor, setting: Setting, params: F
 
 def search_keyframe_depth(st: BatchState, I_f: Tensor, tracked: TrackedFrame, params: DepthSearchParams,
                           backend: Backend) -> DepthSearchResult:
-    """Algorithm 1, "update the depth map of the keyframe given T_i": eq. 8, each keyframe pixel's inverse depth
+    """Algorithm 1, "update the depth map of the keyframe given T_i": eq. 6, each keyframe pixel's inverse depth
     re-measured by the 3x3 NCC grid search over μ ± n_sigma·σ in frame i (I_f (B,H,W)) at the tracked pose and
-    affine a, b, with its variance τ² = (δd/δλ)² τ_λ² (one pixel along the epipolar line) -> (B,H,W) each."""
+    affine a, b, with its variance τ² = (δd/δλ)² τ_λ² (eq. 8, one pixel along the epipolar line) -> (B,H,W) each."""
     return discrete_depth_search(
         st.I_kf, I_f, st.depth.mu, st.depth.sigma, tracked.T_f_kf, st.K, a=st.ab[:, 0], b=st.ab[:, 1],
         n_samples=params.n_samples, min_inv_depth=params.min_inv_depth, ncc_threshold=params.ncc_threshold,

@@ -35,7 +35,7 @@ def masked_downsample(x: Tensor, mask: Tensor):
 
 
 def median_depth(mu: Tensor, ok: Tensor) -> Tensor:
-    """Median keyframe depth 1/μ over valid pixels (NaN where none): (B,H,W) -> (B,)."""
+    """Lower median (torch.nanmedian) of keyframe depth 1/μ over valid pixels, NaN where none: (B,H,W) -> (B,)."""
     depth = torch.where(ok, 1.0 / torch.where(ok, mu, torch.ones_like(mu)), torch.full_like(mu, float("nan")))
     return torch.nanmedian(depth.reshape(mu.shape[0], -1), dim=-1).values
 
@@ -76,7 +76,9 @@ class Level:
 
     def repeat(self, C: int) -> Level:
         """The level with every batch element repeated C times (block-wise: element c·B + i is i; no buffers)."""
-        rep = lambda x: None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))
+        def rep(x):
+            return None if x is None else x.repeat(C, *([1] * (x.dim() - 1)))
+
         return Level(*(None if f.name in _BUFFERS else rep(getattr(self, f.name)) for f in fields(self)))
 
 

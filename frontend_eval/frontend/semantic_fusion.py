@@ -1,4 +1,4 @@
-"""Semantic label fusion across keyframes (paper §IV "Keyframe Criteria and Keyframe Propagation", eq. 10).
+"""Semantic label fusion across keyframes (paper §IV "Keyframe Criteria and Keyframe Propagation", eq. 9).
 
 The class probabilities of the last keyframe's pixels with a high inlier probability are forward-projected with
 their latest inverse depth μ and the relative pose onto the new keyframe (nearest pixel, nearest depth wins), then
@@ -22,7 +22,7 @@ __all__ = ["class_labels", "fuse_class_probs", "propagate_and_fuse", "propagate_
 def fuse_class_probs(
     prior: Tensor, prob: Tensor, has_prior: Tensor | None = None, reset_threshold: float = 1e-5
 ) -> Tensor:
-    """Paper eq. 10 / SemanticFusion: fused[c] = prior[c]·prob[c] / Z, uniform where Z ≤ reset_threshold, = prob where
+    """Paper eq. 9 / SemanticFusion: fused[c] = prior[c]·prob[c] / Z, uniform where Z ≤ reset_threshold, = prob where
     there is no propagated prior: prior, prob (B,C,H,W), has_prior (B,H,W) bool or None (all) -> (B,C,H,W)."""
     if prior.shape != prob.shape or prob.dim() != 4:
         raise ValueError(f"fuse_class_probs: prior {tuple(prior.shape)} and prob {tuple(prob.shape)} must be (B,C,H,W)")
@@ -46,7 +46,7 @@ def propagate_class_probs(
     K: Tensor,
     min_inlier_prob: float,
 ):
-    """Forward-project P(c | I_0..j−1) onto the new keyframe (eq. 3–4 with μ, nearest-pixel splat, z-buffer):
+    """Forward-project P(c | I_0..j−1) onto the new keyframe (eqs. 2–3 with μ, nearest-pixel splat, z-buffer):
     probs_kf (B,C,H,W), mu_kf, inlier_prob_kf (B,H,W), T_new_kf (B,4,4) last keyframe→new, K (B,3,3)
     -> (probs (B,C,H,W) on the new keyframe grid, uniform where none; has_prior (B,H,W) bool).
 
@@ -110,7 +110,7 @@ def propagate_and_fuse(
 ) -> Tensor:
     """Algorithm 1, "fuse the semantic class probabilities between the last keyframe and this keyframe": the last
     keyframe's P(c | I_0..j−1) propagated onto the new one (propagate_class_probs), fused with its prediction
-    P(O = c | I_j) by eq. 10 (fuse_class_probs; the prediction alone where nothing landed): probs_kf, probs_new
+    P(O = c | I_j) by eq. 9 (fuse_class_probs; the prediction alone where nothing landed): probs_kf, probs_new
     (B,C,H,W), mu_kf, inlier_prob_kf (B,H,W), T_new_kf (B,4,4) last keyframe→new, K (B,3,3) -> (B,C,H,W)."""
     prior, has_prior = propagate_class_probs(probs_kf, mu_kf, inlier_prob_kf, T_new_kf, K, min_inlier_prob)
     return fuse_class_probs(prior, probs_new, has_prior)

@@ -303,8 +303,8 @@ def _frame_failure(frame_std: float, gain: float, params: TrackingParams) -> str
     return ""
 
 
-def _failure_reason(*, n_depth, init_finite, finite, cost_finite, valid_ratio, cost, cost_init, jump, median_depth, rot_deg,
-                    params: TrackingParams) -> str:
+def _failure_reason(*, n_depth, init_finite, finite, cost_finite, valid_ratio, cost, cost_init, jump, median_depth,
+                    rot_deg, params: TrackingParams) -> str:
     """The first failure that applies, '' when the estimate is usable."""
     if n_depth == 0:
         return "no pixel with valid keyframe inverse depth"

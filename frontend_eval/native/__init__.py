@@ -6,8 +6,8 @@ controller pays a host round trip per iteration; the kernels in ``kernels.c`` do
 per pixel, and run whole steps (the pyramid, the coarse-to-fine alignment, the depth search, the posterior update)
 in one call per batch. They are optional: where no C compiler, no Python headers or no cffi is found, where the
 build fails, or with ``FRONTEND_EVAL_NATIVE=0`` in the environment, the front-end runs its torch code (the
-reference, and the path on GPUs) and ``status()`` says why. tests/test_native.py checks that both paths give the
-same numbers.
+reference, and the path on GPUs) and ``status()`` says why. tests/native/test_kernels.py checks that both paths give
+the same numbers.
 
 One interface: ``kernels.h`` declares every kernel and its parameter struct once; ``kernels.c`` includes it, and
 cffi (API mode) generates its wrapper from the same declarations and compiles it against the header, so a

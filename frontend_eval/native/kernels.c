@@ -7,8 +7,8 @@
 
    Each function is the equivalent of a chain of eager torch ops (and, for fe_align, of the Python controller) in
    frontend_eval/frontend/, named in each section; the torch code stays the reference (and the path on GPUs), and
-   tests/test_native.py checks the two agree. Each equation is one static function below, used by every kernel
-   that needs it.
+   tests/native/test_kernels.py checks the two agree. Each equation is one static function below, used by every
+   kernel that needs it.
 
    Threads: work is cut per batch element where there are enough elements (an element's numbers never depend on
    which thread ran it), else per row or per candidate; per-row float64 partial sums are added in row order and
@@ -228,6 +228,23 @@ static void *track_thread(void *p)
     return NULL;
 }
 
+/* Run fn on each of n_jobs (<= 64) jobs of job_size bytes at jobs, one thread each, the calling thread taking the
+   first; a job whose thread could not be started runs on the calling thread, in job order, while the others join. */
+static void run_jobs(void *(*fn)(void *), void *jobs, size_t job_size, int n_jobs)
+{
+    pthread_t tid[64];
+    int started[64] = {0};
+    for (int t = 1; t < n_jobs; ++t)
+        started[t] = pthread_create(&tid[t], NULL, fn, (char *)jobs + t * job_size) == 0;
+    fn(jobs);
+    for (int t = 1; t < n_jobs; ++t) {
+        if (started[t])
+            pthread_join(tid[t], NULL);
+        else
+            fn((char *)jobs + t * job_size); /* could not start a thread: do its job here */
+    }
+}
+
 /* Run body(args, row0, row1) over rows [0, n_rows) on nthreads threads (the calling thread takes the first range). */
 static void parallel_rows(void *(*thread_fn)(void *), void *jobs, size_t job_size, int n_rows, int nthreads,
                           void (*set_range)(void *job, int row0, int row1))
@@ -236,22 +253,12 @@ static void parallel_rows(void *(*thread_fn)(void *), void *jobs, size_t job_siz
         nthreads = 1;
     if (nthreads > n_rows)
         nthreads = n_rows > 0 ? n_rows : 1;
-    pthread_t tid[64];
     if (nthreads > 64)
         nthreads = 64;
-    int started[64] = {0};
     for (int t = 0; t < nthreads; ++t)
         set_range((char *)jobs + t * job_size, (int)((long)n_rows * t / nthreads),
                   (int)((long)n_rows * (t + 1) / nthreads));
-    for (int t = 1; t < nthreads; ++t)
-        started[t] = pthread_create(&tid[t], NULL, thread_fn, (char *)jobs + t * job_size) == 0;
-    thread_fn(jobs);
-    for (int t = 1; t < nthreads; ++t) {
-        if (started[t])
-            pthread_join(tid[t], NULL);
-        else
-            thread_fn((char *)jobs + t * job_size); /* could not start a thread: do its rows here */
-    }
+    run_jobs(thread_fn, jobs, job_size, nthreads);
 }
 
 /* Run worker(arg) on min(nthreads, n_items, 64) threads, the calling thread one of them: the workers share arg and
@@ -689,22 +696,12 @@ static int dsearch_split(dsearch_args *D)
         cand_in in;
         dsearch_prepare(D, b, prep, bufs, &in);
         cand_job jobs[64];
-        pthread_t tid[64];
-        int started[64] = {0};
         for (int t = 0; t < T; ++t) {
             cand_job j = {D, &in, D->n * t / T, D->n * (t + 1) / T, bw + 2 * n_in * t, bw + 2 * n_in * t + n_in,
                           bufs + CAND_FLOATS * N * t, bk + n_in * t};
             jobs[t] = j;
         }
-        for (int t = 1; t < T; ++t)
-            started[t] = pthread_create(&tid[t], NULL, cand_thread, &jobs[t]) == 0;
-        cand_thread(&jobs[0]);
-        for (int t = 1; t < T; ++t) {
-            if (started[t])
-                pthread_join(tid[t], NULL);
-            else
-                cand_thread(&jobs[t]);
-        }
+        run_jobs(cand_thread, jobs, sizeof(cand_job), T);
         float *best = jobs[0].best, *worst = jobs[0].worst;
         int *best_k = jobs[0].best_k;
         for (int t = 1; t < T; ++t) /* later candidates replace only a strictly better score */
@@ -1367,23 +1364,13 @@ int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, con
     if (nthreads > 64)
         nthreads = 64;
     posterior_job jobs[64];
-    pthread_t tid[64];
-    int started[64] = {0};
     for (int t = 0; t < nthreads; ++t) {
         posterior_job j = {n, mu, s2, a, b, x, tau2, has, failed, logf((float)params->z_range),
                            (float)params->min_sigma2, (float)params->min_ab, params->penalty, mu_o, s2_o, a_o, b_o,
                            n * t / nthreads, n * (t + 1) / nthreads};
         jobs[t] = j;
     }
-    for (int t = 1; t < nthreads; ++t)
-        started[t] = pthread_create(&tid[t], NULL, posterior_thread, &jobs[t]) == 0;
-    posterior_range(&jobs[0]);
-    for (int t = 1; t < nthreads; ++t) {
-        if (started[t])
-            pthread_join(tid[t], NULL);
-        else
-            posterior_range(&jobs[t]);
-    }
+    run_jobs(posterior_thread, jobs, sizeof(posterior_job), nthreads);
     return 0;
 }
 

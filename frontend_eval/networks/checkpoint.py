@@ -163,7 +163,8 @@ def _load_state(net: torch.nn.Module, state: dict, path: str, what: str) -> None
         if shapes:
             k = shapes[0]
             parts.append(f"{len(shapes)} of another shape (e.g. {k}: {tuple(state[k].shape)} vs {tuple(own[k].shape)})")
-        raise DataError(path, f"{what} weights do not fit the architecture recorded in the checkpoint: " + "; ".join(parts))
+        raise DataError(path, f"{what} weights do not fit the architecture recorded in the checkpoint: "
+                        + "; ".join(parts))
     net.load_state_dict(state)
 
 

@@ -133,8 +133,9 @@ class DispNet(nn.Module):
     """SfMLearner's DispNet with named heads; forward maps (B,3,H,W) images in [0,1] to per-head predictions.
 
     Head activations (by name): ``disp``: alpha * sigmoid + beta, inverse depth in (beta, alpha + beta) =
-    (0.01, 10.01) with SfMLearner's constants (closed in float32, where sigmoid saturates for |z| > ~17); ``mask``: sigmoid, the outlier mask = expected inlier probability
-    W(p) in [0, 1]; any other name (e.g. ``logits`` of the semantic network): raw, use ``probs`` for softmax.
+    (0.01, 10.01) with SfMLearner's constants (closed in float32, where sigmoid saturates for |z| > ~17); ``mask``:
+    sigmoid, the outlier mask = expected inlier probability W(p) in [0, 1]; any other name (e.g. ``logits`` of the
+    semantic network): raw, use ``probs`` for softmax.
     The ``feedback`` head (default: the first head) is upsampled and concatenated into iconv3..iconv1 as
     SfMLearner does with disp; the other heads are side outputs.
 

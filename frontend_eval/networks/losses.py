@@ -44,9 +44,11 @@ SSIM_C2 = 0.03**2
 class LossWeights:
     """Weights of the terms of ``total_loss`` (all dimensionless multipliers of losses in image-intensity units)."""
 
-    smooth_weight: float = 1e-3  # edge-aware smoothness of mean-normalised inverse depth, divided by 2^s at scale s (monodepth2's 1e-3)
+    smooth_weight: float = 1e-3  # edge-aware smoothness of mean-normalised inverse depth, divided by 2^s at scale s
+    #                              (monodepth2's 1e-3)
     mask_weight: float = 0.2  # cross-entropy of the outlier mask toward all-ones, per scale (SfMLearner's KITTI 0.2)
-    ssim_weight: float = 0.0  # share of (1-SSIM)/2 in the photometric error, rest is L1; 0 = SfMLearner, 0.85 = monodepth2
+    ssim_weight: float = 0.0  # share of (1-SSIM)/2 in the photometric error, rest is L1; 0 = SfMLearner,
+    #                           0.85 = monodepth2
 
     def __post_init__(self) -> None:
         """Reject negative weights and an ssim_weight outside [0, 1]."""
@@ -59,7 +61,8 @@ class LossWeights:
 
 
 def inverse_warp(source: Tensor, inv_depth: Tensor, T_target_to_source: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
-    """View synthesis, eq. (3)-(4): warped(p) = I_s(pi(K (R K^-1 p~ / rho(p) + t))): -> (warped (B,3,H,W), valid (B,1,H,W)).
+    """View synthesis, eqs. (2)-(3): warped(p) = I_s(pi(K (R K^-1 p~ / rho(p) + t))): -> (warped (B,3,H,W),
+    valid (B,1,H,W)).
 
     source (B,C,H,W), inv_depth (B,1,H,W) of the target, T_target_to_source (B,4,4), K (B,3,3). valid = the projected
     point lies in front of the source camera (z > 0) and inside the source image (its 2x2 bilinear support, u in
@@ -77,7 +80,8 @@ def inverse_warp(source: Tensor, inv_depth: Tensor, T_target_to_source: Tensor, 
 
 
 def ssim(x: Tensor, y: Tensor) -> Tensor:
-    """SSIM = (2 mu_x mu_y + C1)(2 s_xy + C2) / ((mu_x^2 + mu_y^2 + C1)(s_x + s_y + C2)), 3x3 mean, reflect pad (monodepth2)."""
+    """SSIM = (2 mu_x mu_y + C1)(2 s_xy + C2) / ((mu_x^2 + mu_y^2 + C1)(s_x + s_y + C2)), 3x3 mean, reflect pad
+    (monodepth2)."""
     x = F.pad(x, (1, 1, 1, 1), mode="reflect")
     y = F.pad(y, (1, 1, 1, 1), mode="reflect")
     mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
@@ -151,7 +155,8 @@ def total_loss(
         raise ValueError(f"total_loss: need 1..{N_SCALES} scales of inv_depths and masks, got {n_scales}, {len(masks)}")
     is_vec, is_mat = poses.dim() == 3 and poses.shape[-1] == 6, poses.dim() == 4 and poses.shape[-2:] == (4, 4)
     if not (is_vec or is_mat) or poses.shape[1] != len(sources):
-        raise ValueError(f"total_loss: poses must be (B,{len(sources)},4,4) or (B,{len(sources)},6), got {tuple(poses.shape)}")
+        raise ValueError(f"total_loss: poses must be (B,{len(sources)},4,4) or (B,{len(sources)},6), "
+                         f"got {tuple(poses.shape)}")
     T = pose_vec_to_mat(poses) if is_vec else poses
     tgt, srcs = target, list(sources)
     zero = target.new_zeros(())
@@ -161,7 +166,8 @@ def total_loss(
             tgt, srcs = downsample(tgt), [downsample(x) for x in srcs]
         d, m = inv_depths[s], masks[s]
         if d.shape[-2:] != tgt.shape[-2:] or m.shape[-2:] != tgt.shape[-2:]:
-            raise ValueError(f"total_loss: scale {s}: inv_depth {tuple(d.shape)} / mask {tuple(m.shape)} vs image {tuple(tgt.shape)}")
+            raise ValueError(f"total_loss: scale {s}: inv_depth {tuple(d.shape)} / mask {tuple(m.shape)} "
+                             f"vs image {tuple(tgt.shape)}")
         Ks = pyramid_intrinsics(K, s)
         photo = zero
         for j, src in enumerate(srcs):
@@ -170,5 +176,7 @@ def total_loss(
         reg = mask_regulariser(m)
         smooth = smoothness_loss(d, tgt)
         total = total + photo + weights.mask_weight * reg + weights.smooth_weight / 2**s * smooth
-        photo_sum, mask_sum, smooth_sum = photo_sum + photo.detach(), mask_sum + reg.detach(), smooth_sum + smooth.detach()
+        photo_sum = photo_sum + photo.detach()
+        mask_sum = mask_sum + reg.detach()
+        smooth_sum = smooth_sum + smooth.detach()
     return total, {"photometric": photo_sum, "mask": mask_sum, "smooth": smooth_sum}

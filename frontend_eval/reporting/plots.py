@@ -263,7 +263,8 @@ def _perspective(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # Training samples
 
 
-def plot_training_sample(panels: list[tuple[str, np.ndarray, str | None]], out_png: str | Path, title: str = "") -> Path:
+def plot_training_sample(panels: list[tuple[str, np.ndarray, str | None]], out_png: str | Path,
+                         title: str = "") -> Path:
     """Panels stacked top to bottom, one per (title, array, colormap): RGB (H, W, 3) images drawn as they are,
     (H, W) maps with the colormap over their own [min, max] (a colour bar each); the per-epoch PNG of training."""
     if not panels:

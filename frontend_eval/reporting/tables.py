@@ -336,19 +336,36 @@ def _protocol(df: pd.DataFrame | None, protocol: str) -> pd.DataFrame:
     return df[df["protocol"] == protocol]
 
 
+_ABBREVIATIONS = ("O.M., D.W. and P.U. stand for outlier mask, down-weighting in the pose estimation and posterior "
+                  "update.")
 _FAILED_NOTE = ("Failed snippets (tracking failure or undefined value) are left out of the means and counted in "
                 "the failed column.")
 
 
+#: Tables I and III, by file name: (protocol, metric, show the std, title, the caption before the two notes)
+_SNIPPET_TABLES = {
+    "table1": (Scoring.KITTI_SNIPPETS, "zhou_ate", True,
+               "Table I: ATE on KITTI odometry, 5-frame snippets (SfMLearner's evaluation, lower is better)",
+               "Absolute trajectory error on 5-frame KITTI snippets with the evaluation of Zhou et al. "
+               "(mean ± population std over snippets, lower is better)."),
+    "table3": (Scoring.SCANNET_SNIPPETS, "sim3_ate", False,
+               "Table III: mean ATE RMSE on ScanNet, 30-frame snippets (aligned, lower is better)",
+               "Mean absolute trajectory error (aligned ATE RMSE) on 30-frame snippets made from ScanNet "
+               "sequences (lower is better)."),
+}
+
+
+def _snippet_table(df: pd.DataFrame, name: str) -> Table | None:
+    """Table ``name`` of ``_SNIPPET_TABLES``: its metric per sequence over the snippets of its protocol; the caption
+    ends with the notes on the rows' abbreviations and on failed snippets."""
+    scoring, metric, show_std, title, what = _SNIPPET_TABLES[name]
+    return _metric_table(_protocol(df, scoring), name=name, metric=metric, show_std=show_std, title=title,
+                         caption=what + " " + _ABBREVIATIONS + " " + _FAILED_NOTE)
+
+
 def table_i(df: pd.DataFrame) -> Table | None:
     """Table I: Zhou ATE (SfMLearner) on 5-frame KITTI snippets, "mean ± std" per sequence; None without rows."""
-    d = _protocol(df, Scoring.KITTI_SNIPPETS)
-    return _metric_table(
-        d, name="table1", metric="zhou_ate", show_std=True,
-        title="Table I: ATE on KITTI odometry, 5-frame snippets (SfMLearner's evaluation, lower is better)",
-        caption=("Absolute trajectory error on 5-frame KITTI snippets with the evaluation of Zhou et al. "
-                 "(mean ± population std over snippets, lower is better). O.M., D.W. and P.U. stand for outlier "
-                 "mask, down-weighting in the pose estimation and posterior update. " + _FAILED_NOTE))
+    return _snippet_table(df, "table1")
 
 
 def table_ii(df: pd.DataFrame) -> Table | None:
@@ -376,13 +393,7 @@ def table_ii(df: pd.DataFrame) -> Table | None:
 
 def table_iii(df: pd.DataFrame) -> Table | None:
     """Table III: mean aligned ATE RMSE (``sim3_ate``) on 30-frame ScanNet snippets per sequence."""
-    d = _protocol(df, Scoring.SCANNET_SNIPPETS)
-    return _metric_table(
-        d, name="table3", metric="sim3_ate", show_std=False,
-        title="Table III: mean ATE RMSE on ScanNet, 30-frame snippets (aligned, lower is better)",
-        caption=("Mean absolute trajectory error (aligned ATE RMSE) on 30-frame snippets made from ScanNet "
-                 "sequences (lower is better). O.M., D.W. and P.U. stand for outlier mask, down-weighting in the "
-                 "pose estimation and posterior update. " + _FAILED_NOTE))
+    return _snippet_table(df, "table3")
 
 
 def table_iv(seg_df: pd.DataFrame | None) -> Table | None:

@@ -91,7 +91,7 @@ def predictor_fingerprint(spec: str, seq, network_params=None) -> dict | None:
 def sweep_fingerprint(sources, units) -> dict:
     """{source label: {sequence: {data..., "predictor": ...}}} over the sequences the planned units use."""
     from ..datasets import open_dataset
-    from .plan import _predictor_params
+    from ..predictors import predictor_params
 
     used: dict[int, list[str]] = {}
     for u in units:
@@ -108,7 +108,8 @@ def sweep_fingerprint(sources, units) -> dict:
             seq = ds.sequence(name)
             per[name] = sequence_fingerprint(seq)
             if needs_predictor:
-                per[name]["predictor"] = predictor_fingerprint(src.predictor, seq, _predictor_params(src))
+                params = predictor_params(src.predictor, src.config.predictor)
+                per[name]["predictor"] = predictor_fingerprint(src.predictor, seq, params)
         out[f"{si}:{src.label or src.root}"] = per
     return out
 

@@ -37,6 +37,15 @@ def method_label(method: str, setting: str) -> str:
     return method if not setting else f"{method}-{setting}"
 
 
+def _entry(name: str, folder: str = "root", doc: str | None = None) -> property:
+    """A read-only path property of a RunLayout: ``name`` inside the folder its attribute ``folder`` holds."""
+
+    def path(self) -> Path:
+        return getattr(self, folder) / name
+
+    return property(path, doc=doc)
+
+
 @dataclass(frozen=True)
 class RunLayout:
     """The paths of the RUN folder ``root`` (see the module docstring); nothing is created or read here."""
@@ -47,50 +56,19 @@ class RunLayout:
         object.__setattr__(self, "root", Path(self.root))
 
     # -- the run as a whole -------------------------------------------------------------------------------------
-    @property
-    def config(self) -> Path:
-        return self.root / "config.yaml"
-
-    @property
-    def inputs(self) -> Path:
-        return self.root / "inputs.json"
-
-    @property
-    def versions(self) -> Path:
-        return self.root / "versions.json"
-
-    @property
-    def manifest(self) -> Path:
-        return self.root / "manifest.json"
-
-    @property
-    def lock(self) -> Path:
-        return self.root / ".lock"
-
-    @property
-    def snippets(self) -> Path:
-        return self.root / "snippets.csv"
-
-    @property
-    def snippets_parquet(self) -> Path:
-        return self.root / "snippets.parquet"
-
-    @property
-    def segmentation(self) -> Path:
-        return self.root / "segmentation.csv"
-
-    @property
-    def tables(self) -> Path:
-        return self.root / "tables"
-
-    @property
-    def figures(self) -> Path:
-        return self.root / "figures"
+    config = _entry("config.yaml")
+    inputs = _entry("inputs.json")
+    versions = _entry("versions.json")
+    manifest = _entry("manifest.json")
+    lock = _entry(".lock")
+    snippets = _entry("snippets.csv")
+    snippets_parquet = _entry("snippets.parquet")
+    segmentation = _entry("segmentation.csv")
+    tables = _entry("tables")
+    figures = _entry("figures")
 
     # -- parts: one finished unit each --------------------------------------------------------------------------
-    @property
-    def parts(self) -> Path:
-        return self.root / "parts"
+    parts = _entry("parts")
 
     def part_rows(self, key: str) -> Path:
         return self.parts / f"{key}{_ROWS}"
@@ -129,14 +107,9 @@ class RunLayout:
         return self.root / "sequences" / safe_name(dataset) / str(sequence) / str(setting)
 
     # -- figures ------------------------------------------------------------------------------------------------
-    @property
-    def outlier_mask_maps(self) -> Path:
-        """The maps of one keyframe kept for the outlier-mask figure (paper Fig. 2)."""
-        return self.figures / "outlier_mask.npz"
-
-    @property
-    def outlier_mask_figure(self) -> Path:
-        return self.figures / "outlier_mask.png"
+    outlier_mask_maps = _entry("outlier_mask.npz", "figures",
+                               "The maps of one keyframe kept for the outlier-mask figure (paper Fig. 2).")
+    outlier_mask_figure = _entry("outlier_mask.png", "figures")
 
     def ate_figure(self, protocol: str) -> Path:
         return self.figures / f"ate_{protocol}.png"

@@ -73,6 +73,25 @@ def parse_sequences(spec: str | None) -> tuple[str, ...]:
     return tuple(unique_names([s.strip() for s in spec.split(",") if s.strip()], "sequence", spec))
 
 
+def _sequence_names(src: Source, ds) -> list[str]:
+    """The sequences of ``src`` to run: those it names (ConfigError on one the dataset ``ds`` lacks), else all."""
+    names = list(src.sequences) or ds.sequence_names
+    for n in names:
+        if n not in ds.sequence_names:
+            raise ConfigError(f"{src.root}: no sequence {n!r} (found: {', '.join(ds.sequence_names) or 'none'})")
+    return names
+
+
+def _snippet_batches(seq, length: int, ev) -> list[tuple[int, ...]]:
+    """The start frames of ``seq``'s snippets of ``length`` frames (``ev.snippet_stride`` apart), cut into batches of
+    ``ev.batch_size``; [] when no snippet fits."""
+    starts = [s.start for s in make_snippets(seq, length, ev.snippet_stride)]
+    if not starts:
+        return []
+    bs = ev.batch_size
+    return [tuple(starts[i : i + bs]) for i in range(0, len(starts), bs)]
+
+
 def plan_units(sources: list[Source], settings: list[Setting], methods: list[Method], protocol: Protocol,
                snippet_length: int | None = None) -> list[Unit]:
     """Every unit of work, in a fixed order; opens each source (DataError on a bad folder, ConfigError on an unknown
@@ -81,27 +100,22 @@ def plan_units(sources: list[Source], settings: list[Setting], methods: list[Met
     too_short: list[str] = []  # "name (N frames)" of sequences no snippet fits in
     for si, src in enumerate(sources):
         ds = open_dataset(src.root, kind=src.kind, size=src.size)
-        names = list(src.sequences) or ds.sequence_names
-        for n in names:
-            if n not in ds.sequence_names:
-                raise ConfigError(f"{src.root}: no sequence {n!r} (found: {', '.join(ds.sequence_names) or 'none'})")
+        names = _sequence_names(src, ds)
         ev = src.config.evaluation
         L = int(snippet_length or ev.snippet_length)
         label = src.label or str(src.root)
         for name in names:
             seq = ds.sequence(name)
             if Method.FRONTEND in methods:  # checks every frame can be served
-                make_predictor(src.predictor, seq, params=_predictor_params(src))
+                make_predictor(src.predictor, seq, params=predictor_params(src.predictor, src.config.predictor))
             if protocol == Protocol.SEQUENCE:
                 starts_batches = [(0,)]
                 length = len(seq)
             else:
-                starts = [s.start for s in make_snippets(seq, L, ev.snippet_stride)]
-                if not starts:
+                starts_batches = _snippet_batches(seq, L, ev)
+                if not starts_batches:
                     too_short.append(f"{label}/{name} has {len(seq)} frames, a snippet {L}")
                     continue
-                bs = ev.batch_size
-                starts_batches = [tuple(starts[i : i + bs]) for i in range(0, len(starts), bs)]
                 length = L
             proto = scoring_of(protocol, length)
             for batch in starts_batches:  # batch-major: the settings of a batch share its keyframe predictions
@@ -114,12 +128,6 @@ def plan_units(sources: list[Source], settings: list[Setting], methods: list[Met
     if too_short:
         warnings.warn(f"no snippet fits in {'; '.join(too_short)}: skipped", UserWarning, stacklevel=2)
     return units
-
-
-def _predictor_params(src: Source):
-    """``predictor_params`` of the source's predictor spec and configuration (the network on its configured
-    device)."""
-    return predictor_params(src.predictor, src.config.predictor)
 
 
 __all__ = ["Source", "Unit", "parse_methods", "parse_sequences", "plan_units"]

@@ -141,7 +141,8 @@ def _write_sample(task, index: int, path: Path, title: str) -> None:
 
     s = task.sample(index)
     if task.model == "depth":
-        panels = [("image", s["image"], None), ("predicted inverse depth (1/m, network scale)", s["inv_depth"], "magma"),
+        panels = [("image", s["image"], None),
+                  ("predicted inverse depth (1/m, network scale)", s["inv_depth"], "magma"),
                   ("outlier mask W(p) (expected inlier probability)", s["mask"], "viridis")]
     else:
         pal = class_palette(task.data.class_names)
@@ -157,31 +158,11 @@ def _write_sample(task, index: int, path: Path, title: str) -> None:
     plot_training_sample(panels, path, title)
 
 
-def train(
-    model: str,
-    sequences: Seq[Sequence],
-    params: TrainingParams,
-    out_dir: str | Path,
-    *,
-    device: str = "cpu",
-    resume: bool = False,
-    init: str | Path | None = None,
-    progress: bool = True,
-    data_info: dict | None = None,
-) -> TrainResult:
-    """Train the ``model`` ("depth": self-supervised DispNet + mask with PoseNet; "semantic": supervised DispNet)
-    on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism).
-
-    ``init``: a checkpoint (file or training folder) of the same model and architecture whose weights a new run
-    starts from, as the paper fine-tunes from pretrained depth weights; the optimiser starts afresh and epochs count
-    from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start."""
-    from tqdm import tqdm
-
-    out_dir = Path(out_dir)
-    dev = resolve_device(device)
-    task = _make_task(model, sequences, params, dev)
+def _start(model: str, task, params: TrainingParams, optimizer, out_dir: Path, resume: bool,
+           init: str | Path | None) -> tuple[int, int, list[dict], dict | None]:
+    """Where ``train`` starts: (epochs done, steps done, losses.csv rows so far, the ``init`` record); loads the
+    weights (and optimiser state) of the run to resume from ``last.pt`` or the ``init`` checkpoint into ``task``."""
     size = task.data.size
-    optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
     last = out_dir / LAST
     start_epoch, step, rows = 0, 0, []
     if init is not None and not Path(init).exists():
@@ -214,6 +195,36 @@ def train(
             init_info = _init_record(init_saved)
             log.info("initialised from %s (epoch %s, step %s)", init_saved["path"], init_saved["epoch"],
                      init_saved["step"])
+    return start_epoch, step, rows, init_info
+
+
+def train(
+    model: str,
+    sequences: Seq[Sequence],
+    params: TrainingParams,
+    out_dir: str | Path,
+    *,
+    device: str = "cpu",
+    resume: bool = False,
+    init: str | Path | None = None,
+    progress: bool = True,
+    data_info: dict | None = None,
+) -> TrainResult:
+    """Train the ``model`` ("depth": self-supervised DispNet + mask with PoseNet; "semantic": supervised DispNet)
+    on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism).
+
+    ``init``: a checkpoint (file or training folder) of the same model and architecture whose weights a new run
+    starts from, as the paper fine-tunes from pretrained depth weights; the optimiser starts afresh and epochs count
+    from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    dev = resolve_device(device)
+    task = _make_task(model, sequences, params, dev)
+    size = task.data.size
+    optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
+    last = out_dir / LAST
+    start_epoch, step, rows, init_info = _start(model, task, params, optimizer, out_dir, resume, init)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     n = len(task.data)
@@ -231,8 +242,8 @@ def train(
             loss, parts = task.loss(order[k], flips[k])
             if not torch.isfinite(loss):
                 raise TrainingDiverged(f"{out_dir}: the {model} loss became {float(loss)} at epoch {epoch + 1}, "
-                                       f"step {k + 1}; the last good checkpoint is {last if last.is_file() else 'none'} "
-                                       "(lower training.learning_rate)")
+                                       f"step {k + 1}; the last good checkpoint is "
+                                       f"{last if last.is_file() else 'none'} (lower training.learning_rate)")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

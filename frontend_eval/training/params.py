@@ -5,7 +5,32 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..validation import check_rules
+
 __all__ = ["TrainingParams"]
+
+
+def _positive(v) -> bool:
+    """Finite and > 0."""
+    return math.isfinite(v) and v > 0
+
+
+# TrainingParams' checks, (field, rejects(value), what it must be) in the order they run
+_RULES = (
+    ("width", lambda v: not _positive(v), "> 0"),
+    ("window", lambda v: v < 2 or v % 2 == 0, "an odd number >= 3 (target in the middle)"),
+    ("window_stride", lambda v: v < 1, ">= 1"),
+    ("batch_size", lambda v: v < 1, ">= 1"),
+    ("learning_rate", lambda v: not v > 0, "> 0"),
+    ("adam_beta1", lambda v: not 0 <= v < 1, "in [0, 1)"),
+    ("epochs", lambda v: v < 1, ">= 1"),
+    ("steps_per_epoch", lambda v: v < 0, ">= 0"),
+    ("mask_weight", lambda v: not v >= 0, ">= 0"),
+    ("smooth_weight", lambda v: not v >= 0, ">= 0"),
+    ("ssim_weight", lambda v: not 0 <= v <= 1, "in [0, 1]"),
+    ("translation_scale", lambda v: not _positive(v), "> 0"),
+    ("rotation_scale", lambda v: not _positive(v), "> 0"),
+)
 
 
 @dataclass(frozen=True)
@@ -20,10 +45,13 @@ class TrainingParams:
     adam_beta1: float = 0.9  # Adam beta1 (SfMLearner: 0.9)
     epochs: int = 10  # passes over the windows (the CLI's --epochs overrides), count
     steps_per_epoch: int = 0  # optimiser steps per epoch (0 = one pass over all windows / labelled frames), count
-    mask_weight: float = 0.2  # cross-entropy of the mask toward all-ones, per scale; W < 1 only where sum_j e_j > this (SfMLearner's KITTI 0.2)
+    mask_weight: float = 0.2  # cross-entropy of the mask toward all-ones, per scale; W < 1 only where sum_j e_j > this
+    #                           (SfMLearner's KITTI 0.2)
     smooth_weight: float = 1e-3  # edge-aware smoothness of mean-normalised inverse depth at scale 0, halved per scale
-    ssim_weight: float = 0.0  # share of (1-SSIM)/2 in the photometric error, the rest L1 (0 = SfMLearner, 0.85 = monodepth2)
-    translation_scale: float = 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn; see PoseNet)
+    ssim_weight: float = 0.0  # share of (1-SSIM)/2 in the photometric error, the rest L1 (0 = SfMLearner,
+    #                           0.85 = monodepth2)
+    translation_scale: float = 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn;
+    #                                 see PoseNet)
     rotation_scale: float = 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
     flip: bool = True  # augment by mirroring windows left-right with probability 0.5 (cx mirrored too)
     seed: int = 0  # seeds the initial weights and the window order of every epoch
@@ -31,27 +59,5 @@ class TrainingParams:
 
     def __post_init__(self) -> None:
         """Reject values the training loop cannot use, naming the key."""
-        if not (math.isfinite(self.width) and self.width > 0):
-            raise ValueError(f"training.width must be > 0, got {self.width!r}")
-        if self.window < 2 or self.window % 2 == 0:
-            raise ValueError(f"training.window must be an odd number >= 3 (target in the middle), got {self.window!r}")
-        if self.window_stride < 1:
-            raise ValueError(f"training.window_stride must be >= 1, got {self.window_stride!r}")
-        if self.batch_size < 1:
-            raise ValueError(f"training.batch_size must be >= 1, got {self.batch_size!r}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"training.learning_rate must be > 0, got {self.learning_rate!r}")
-        if not 0 <= self.adam_beta1 < 1:
-            raise ValueError(f"training.adam_beta1 must be in [0, 1), got {self.adam_beta1!r}")
-        if self.epochs < 1:
-            raise ValueError(f"training.epochs must be >= 1, got {self.epochs!r}")
-        if self.steps_per_epoch < 0:
-            raise ValueError(f"training.steps_per_epoch must be >= 0, got {self.steps_per_epoch!r}")
-        for name in ("mask_weight", "smooth_weight"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"training.{name} must be >= 0, got {getattr(self, name)!r}")
-        if not 0 <= self.ssim_weight <= 1:
-            raise ValueError(f"training.ssim_weight must be in [0, 1], got {self.ssim_weight!r}")
-        for name in ("translation_scale", "rotation_scale"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"training.{name} must be > 0, got {getattr(self, name)!r}")
+        check_rules(self, _RULES, "training.{name} must be {rule}, got {value!r}")
+

@@ -100,7 +100,8 @@ class TrainingWindows:
     def __len__(self) -> int:
         return len(self.windows)
 
-    def batch(self, indices: Seq[int], flips: Seq[bool] | None = None) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+    def batch(self, indices: Seq[int],
+              flips: Seq[bool] | None = None) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
         """(target (B,3,H,W), sources [window-1 of (B,3,H,W)], K (B,3,3)) float32 for windows ``indices``."""
         flips = [False] * len(indices) if flips is None else list(flips)
         tgt, srcs, Ks = [], [[] for _ in range(self.window - 1)], []

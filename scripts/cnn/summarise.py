@@ -27,7 +27,8 @@ def markdown(df: pd.DataFrame, index: bool = True) -> str:
     d = df.reset_index() if index else df
     fmt = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in d.itertuples(index=False)]
     head = [str(c) for c in d.columns]
-    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in fmt])
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+                     + ["| " + " | ".join(r) + " |" for r in fmt])
 
 
 def run_table(path: Path) -> pd.DataFrame:

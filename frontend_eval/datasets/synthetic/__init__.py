@@ -9,9 +9,10 @@ dataset layouts so that the ordinary readers load them unchanged.
   camera convention x right, y down, z forward). calib.txt: P0 = P2 = [K | 0] are the one rendered camera;
   P1 = P3 = [K | (-fx * 0.54, 0, 0)] describe a stereo partner with KITTI's 0.54 m baseline that is *not*
   rendered (no image_1 / image_3); Tr is the identity. Ground truth next to them: ``depth_gt/`` (uint16 =
-  round(z * 256), 0 = sky or beyond the uint16 range, 255.99 m), ``semantic_gt/`` (uint8 Cityscapes trainIds), ``dynamic_gt/``
-  (uint8, 255 on independently moving cars), ``exposure_gt.txt`` (a_i b_i), ``dynamic_objects_gt.json`` (per
-  frame object-to-world poses of the moving cars) and ``synthetic.json`` (generator settings, ground plane).
+  round(z * 256), 0 = sky or beyond the uint16 range, 255.99 m), ``semantic_gt/`` (uint8 Cityscapes trainIds),
+  ``dynamic_gt/`` (uint8, 255 on independently moving cars), ``exposure_gt.txt`` (a_i b_i),
+  ``dynamic_objects_gt.json`` (per frame object-to-world poses of the moving cars) and ``synthetic.json`` (generator
+  settings, ground plane).
 - ``room``: ScanNet export layout in ``OUT/NAME``, 240x320 by default, ScanNet-like intrinsics:
   ``color/N.jpg`` (JPEG quality 95), ``depth/N.png`` (uint16 mm), ``pose/N.txt`` (4x4 camera-to-world, z-up
   world), ``intrinsic/intrinsic_{color,depth}.txt`` (same K: depth is rendered on the colour grid),
@@ -165,7 +166,8 @@ def _worker(args: tuple) -> list[FrameRecord]:
 
 def generate(scene: str, out: str | Path, frames: int, seed: int, height: int | None = None, width: int | None = None,
              name: str | None = None, workers: int | None = None, traffic: bool = True) -> Path:
-    """Render ``frames`` frames of ``scene`` ('street' or 'room') with ``seed`` into ``out``; return the sequence folder.
+    """Render ``frames`` frames of ``scene`` ('street' or 'room') with ``seed`` into ``out``; return the sequence
+    folder.
 
     ``traffic=False`` (street only) leaves out the moving cars: the same road, scenery, parked cars and camera path
     in a static world (``dynamic_gt`` all 0), e.g. for pretraining self-supervised depth where nothing moves.

@@ -94,7 +94,8 @@ class CarBody:
         skirt = box_stripe(tb, fb, 0.0, 0.22)
         col = mix(col, np.broadcast_to(dark, col.shape), np.clip(tyre + skirt, 0, 1) * side)
         ends = face >= 4
-        lights = rect(ta, tb, fa, fb, 0.12, 0.45, h - 0.3, h - 0.12) + rect(ta, tb, fa, fb, w - 0.45, w - 0.12, h - 0.3, h - 0.12)
+        lights = (rect(ta, tb, fa, fb, 0.12, 0.45, h - 0.3, h - 0.12)
+                  + rect(ta, tb, fa, fb, w - 0.45, w - 0.12, h - 0.3, h - 0.12))
         light_col = np.where((face == 5)[:, None], np.float32([0.92, 0.92, 0.86]), np.float32([0.75, 0.06, 0.05]))
         col = mix(col, light_col.astype(np.float32), lights * ends)
         plate = rect(ta, tb, fa, fb, w / 2 - 0.26, w / 2 + 0.26, 0.25, 0.37) * ends
@@ -103,25 +104,40 @@ class CarBody:
 
 
 @dataclass
-class CarCabin:
-    """Upper car body: dark, reflective windows on the four sides, paint on pillars and roof."""
+class _Inset:
+    """A box's material with a second one set into its faces: ``outer`` everywhere, ``inner`` blended in by the
+    filtered coverage ``coverage`` gives (in [0, 1]); ``half``: the box's half sizes (x, y, z)."""
 
-    paint: Noisy
-    glass: Noisy
+    outer: Noisy
+    inner: Noisy
     half: tuple[float, float, float]
 
+    def coverage(self, hit: Hit, fa, fb) -> np.ndarray:
+        raise NotImplementedError
+
     def __call__(self, hit: Hit, fa, fb, tex) -> np.ndarray:
-        col = self.paint(hit, fa, fb, tex)
+        col = self.outer(hit, fa, fb, tex)
+        cov = self.coverage(hit, fa, fb)
+        idx = np.nonzero(cov > 0)[0]
+        if idx.size:
+            ta, tb = hit.ta, hit.tb
+            col[idx] = mix(col[idx], self.inner.at(ta[idx], tb[idx], fa[idx], fb[idx], tex), cov[idx])
+        return col
+
+
+@dataclass
+class CarCabin(_Inset):
+    """Upper car body: dark, reflective windows (``inner``, the glass) on the four sides, paint (``outer``) on
+    pillars and roof."""
+
+    def coverage(self, hit: Hit, fa, fb) -> np.ndarray:
         ta, tb, face = hit.ta, hit.tb, hit.face
         length = np.where(face <= 1, 2 * self.half[2], 2 * self.half[0])
         h = 2 * self.half[1]
-        glass_cov = box_stripe(ta, fa, 0.1, length - 0.1) * box_stripe(tb, fb, 0.04, h - 0.06) * (face != 2) * (face != 3)
+        glass_cov = (box_stripe(ta, fa, 0.1, length - 0.1) * box_stripe(tb, fb, 0.04, h - 0.06) * (face != 2)
+                     * (face != 3))
         pillar = (face <= 1) * box_stripe(ta, fa, length / 2 - 0.06, length / 2 + 0.06)
-        glass_cov = glass_cov * (1 - pillar)
-        idx = np.nonzero(glass_cov > 0)[0]
-        if idx.size:
-            col[idx] = mix(col[idx], self.glass.at(ta[idx], tb[idx], fa[idx], fb[idx], tex), glass_cov[idx])
-        return col
+        return glass_cov * (1 - pillar)
 
 
 @dataclass
@@ -139,7 +155,8 @@ class Sign:
         face = np.broadcast_to(np.float32([0.8, 0.08, 0.07]), col.shape).copy()
         inner = rect(ta, tb, fa, fb, 0.08, w - 0.08, 0.08, h - 0.08)
         face = mix(face, np.broadcast_to(np.float32([0.92, 0.92, 0.9]), col.shape), inner)
-        symbol = rect(ta, tb, fa, fb, 0.35 * w, 0.65 * w, 0.2 * h, 0.8 * h) * (1 - rect(ta, tb, fa, fb, 0.45 * w, 0.55 * w, 0.3 * h, 0.7 * h))
+        symbol = (rect(ta, tb, fa, fb, 0.35 * w, 0.65 * w, 0.2 * h, 0.8 * h)
+                  * (1 - rect(ta, tb, fa, fb, 0.45 * w, 0.55 * w, 0.3 * h, 0.7 * h)))
         face = mix(face, np.broadcast_to(np.float32([0.08, 0.08, 0.1]), col.shape), symbol)
         return mix(col, face, front.astype(np.float32))
 
@@ -233,20 +250,12 @@ class Panels:
 
 
 @dataclass
-class WindowPane:
-    """Room window on face 4: a bright, slightly textured view framed by a white cross-bar frame."""
+class WindowPane(_Inset):
+    """Room window on face 4: a bright, slightly textured view (``inner``) framed by a white cross-bar frame
+    (``outer``)."""
 
-    frame: Noisy
-    view: Noisy
-    half: tuple[float, float, float]
-
-    def __call__(self, hit: Hit, fa, fb, tex) -> np.ndarray:
+    def coverage(self, hit: Hit, fa, fb) -> np.ndarray:
         ta, tb = hit.ta, hit.tb
-        col = self.frame(hit, fa, fb, tex)
         w, h = 2 * self.half[0], 2 * self.half[1]
-        glass = (pulse_train(ta, fa, w / 2, 0.05, w / 2 - 0.1) * pulse_train(tb, fb, h / 2, 0.05, h / 2 - 0.1)
-                 * (hit.face == 4))
-        idx = np.nonzero(glass > 0)[0]
-        if idx.size:
-            col[idx] = mix(col[idx], self.view.at(ta[idx], tb[idx], fa[idx], fb[idx], tex), glass[idx])
-        return col
+        return (pulse_train(ta, fa, w / 2, 0.05, w / 2 - 0.1) * pulse_train(tb, fb, h / 2, 0.05, h / 2 - 0.1)
+                * (hit.face == 4))

@@ -141,7 +141,8 @@ class Cylinder(Primitive):
         self.material, self.label, self.dynamic, self.obj_id = material, label, dynamic, obj_id
 
     def corners(self) -> np.ndarray:
-        lo, hi = np.array([self.x - self.r, self.y0, self.z - self.r]), np.array([self.x + self.r, self.y1, self.z + self.r])
+        lo = np.array([self.x - self.r, self.y0, self.z - self.r])
+        hi = np.array([self.x + self.r, self.y1, self.z + self.r])
         return np.where(_SIGNS > 0, hi, lo)
 
     def intersect(self, o: np.ndarray, D: np.ndarray) -> np.ndarray:

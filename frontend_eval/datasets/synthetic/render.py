@@ -48,7 +48,8 @@ class Renderer:
         self.light = np.asarray(light_dir, dtype=np.float64) / np.linalg.norm(light_dir)
         self.ambient = float(ambient)
 
-    def _rois(self, prims: Sequence[Primitive], R_wc: np.ndarray, o: np.ndarray) -> list[tuple[int, int, int, int] | None]:
+    def _rois(self, prims: Sequence[Primitive], R_wc: np.ndarray,
+              o: np.ndarray) -> list[tuple[int, int, int, int] | None]:
         """Per primitive, the pixel rectangle (v0, v1, u0, u1) containing the projection of its bounding box clipped
         to z >= NEAR (corners in front plus the box edges' crossings of the near plane), or None when not visible."""
         rois: list = [None] * len(prims)

@@ -107,7 +107,8 @@ class RoomScene:
         for da in (-0.55, 0.55):
             size = (_uniform(rng, 0.4, 0.8), _uniform(rng, 0.35, 0.6), 0.03)
             off = tuple(rng.uniform(0, 1, 2))
-            self._on_wall(far, a + da, size, _uniform(rng, 1.3, 1.6), lambda h, o=off: Picture(frame, h, o), N["picture"])
+            self._on_wall(far, a + da, size, _uniform(rng, 1.3, 1.6), lambda h, o=off: Picture(frame, h, o),
+                          N["picture"])
         # Bookshelf and door on the left wall.
         a = _uniform(rng, 0.8, 1.6)
         self._on_wall(left, a, (1.0, 2.0, 0.35), 0.0, lambda h: Books(wood), N["bookshelf"])
@@ -151,7 +152,8 @@ class RoomScene:
         """(R_wc, centre) of frame i: smooth wandering in the free middle of the room plus hand-held jitter."""
         amp = np.array([0.65, 0.18, 0.35])
         centre = np.array([self.W / 2, -1.45, self.D / 2])
-        c = centre + amp * np.array([float(p(i)) for p in self.pos]) + 0.003 * np.array([float(p(i)) for p in self.pos_j])
+        c = (centre + amp * np.array([float(p(i)) for p in self.pos])
+             + 0.003 * np.array([float(p(i)) for p in self.pos_j]))
         jit = np.radians(0.35) * np.array([float(j(i)) for j in self.ang_j])
         yaw = self.yaw0 + 2.4 * float(self.yaw(i)) + jit[0]
         pitch = -0.22 + 0.15 * float(self.pitch(i)) + jit[1]

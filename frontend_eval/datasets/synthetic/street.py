@@ -68,12 +68,12 @@ class RoadPath:
         s = np.asarray(s, dtype=np.float64)
         return (self.amp * np.sin(self.freq * s[..., None] + self.phase)).sum(-1)
 
-    def point(self, s, l=0.0) -> np.ndarray:
-        """World point(s) (..., 3) on the ground at road coordinates (s, l)."""
+    def point(self, s, lat=0.0) -> np.ndarray:
+        """World point(s) (..., 3) on the ground at road coordinates (s, l = ``lat``)."""
         s = np.asarray(s, dtype=np.float64)
         th = self.heading(s)
-        x = np.interp(s, self.s, self.x) + l * np.cos(th)
-        z = np.interp(s, self.s, self.z) - l * np.sin(th)
+        x = np.interp(s, self.s, self.x) + lat * np.cos(th)
+        z = np.interp(s, self.s, self.z) - lat * np.sin(th)
         return np.stack([x, np.zeros_like(x), z], axis=-1)
 
     def project(self, p: np.ndarray, s_guess: float, iters: int = 5) -> tuple[np.ndarray, np.ndarray]:
@@ -93,10 +93,10 @@ class RoadPath:
         ez = z - np.interp(s, self.s, self.z)
         return s, ex * np.interp(s, self.s, self.cos) - ez * np.interp(s, self.s, self.sin)
 
-    def frame(self, s: float, l: float, y: float = 0.0, reverse: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """(R, centre) of an object at (s, l) and height y whose local z runs along (or against) the road."""
+    def frame(self, s: float, lat: float, y: float = 0.0, reverse: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(R, centre) of an object at (s, l = ``lat``) and height y whose local z runs along (or against) the road."""
         th = float(self.heading(s)) + (np.pi if reverse else 0.0)
-        c = self.point(s, l)
+        c = self.point(s, lat)
         c[1] = y
         return rot_y(th), c
 
@@ -117,32 +117,32 @@ class StreetGround(GroundPlane):
 
     def surface(self, p: np.ndarray) -> Hit:
         hit = super().surface(p)
-        s, l = self.path.project(p, self.s_guess)
+        s, lat = self.path.project(p, self.s_guess)
         sin, cos = np.interp(s, self.path.s, self.path.sin), np.interp(s, self.path.s, self.path.cos)
         zero = np.zeros_like(s)
         hit.ea = np.stack([cos, zero, -sin], axis=1)  # lateral
         hit.eb = np.stack([sin, zero, cos], axis=1)   # along the road
-        hit.aux = {"s": s, "l": l}
+        hit.aux = {"s": s, "l": lat}
         return hit
 
     def labels(self, hit: Hit) -> np.ndarray:
         al = np.abs(hit.aux["l"])
         return np.where(al < CURB_L, C["road"], np.where(al < TERRAIN_L, C["sidewalk"], C["terrain"])).astype(np.int32)
 
-    def _markings(self, s, l, fl, fs) -> np.ndarray:
+    def _markings(self, s, lat, fl, fs) -> np.ndarray:
         """Coverage of lane paint: double centre line, dashed lane lines, solid edge lines."""
-        m = box_stripe(l, fl, 0.05, 0.17) + box_stripe(l, fl, -0.17, -0.05)
+        m = box_stripe(lat, fl, 0.05, 0.17) + box_stripe(lat, fl, -0.17, -0.05)
         dash = pulse_train(s, fs, 9.0, 0.0, 3.0)
         for c in (-3.5, 3.5):
-            m += box_stripe(l, fl, c - 0.06, c + 0.06) * dash
+            m += box_stripe(lat, fl, c - 0.06, c + 0.06) * dash
         for c in (-PARK_L, PARK_L):
-            m += box_stripe(l, fl, c - 0.08, c + 0.08)
+            m += box_stripe(lat, fl, c - 0.08, c + 0.08)
         return np.clip(m, 0.0, 1.0)
 
     def _shade(self, hit: Hit, fa, fb, tex: TextureBank) -> np.ndarray:
         """Ground albedo: the zone materials blended by filtered coverage of |l|, plus paint and paver grout."""
-        s, l = hit.aux["s"], hit.aux["l"]
-        al = np.abs(l)
+        s, lat = hit.aux["s"], hit.aux["l"]
+        al = np.abs(lat)
         col = np.zeros((len(s), 3), dtype=np.float32)
         zones = ((0.0, CURB_L, self.asphalt), (CURB_L, WALK_L, self.curb), (WALK_L, TERRAIN_L, self.pavers),
                  (TERRAIN_L, 1e9, self.grass))
@@ -153,10 +153,11 @@ class StreetGround(GroundPlane):
                 continue
             c = mat.at(hit.ta[idx], hit.tb[idx], fa[idx], fb[idx], tex)
             if mat is self.asphalt:
-                m = self._markings(s[idx], l[idx], fa[idx], fb[idx])
+                m = self._markings(s[idx], lat[idx], fa[idx], fb[idx])
                 c = mix(c, self.paint.at(hit.ta[idx], hit.tb[idx], fa[idx], fb[idx], tex), m)
             elif mat is self.pavers:
-                grout = np.maximum(pulse_train(s[idx], fb[idx], 0.4, 0.0, 0.02), pulse_train(al[idx], fa[idx], 0.4, 0.0, 0.02))
+                grout = np.maximum(pulse_train(s[idx], fb[idx], 0.4, 0.0, 0.02),
+                                   pulse_train(al[idx], fa[idx], 0.4, 0.0, 0.02))
                 c = c * (1.0 - 0.35 * grout[:, None])
             col[idx] += c * w[idx, None]
         return col
@@ -214,7 +215,8 @@ def _building(path: RoadPath, rng, s0: float, s1: float, side: int) -> Primitive
     setback, depth, height = rng.uniform(BUILD_L, 17.5), rng.uniform(8, 15), rng.uniform(6, 22)
     sc = 0.5 * (s0 + s1)
     R, c = path.frame(sc, side * (setback + depth / 2), -height / 2)
-    wall = Noisy(tuple(np.clip(np.array(FACADE_COLORS[rng.integers(len(FACADE_COLORS))]) * rng.uniform(0.85, 1.1), 0, 1)),
+    wall = Noisy(tuple(np.clip(np.array(FACADE_COLORS[rng.integers(len(FACADE_COLORS))]) * rng.uniform(0.85, 1.1),
+                               0, 1)),
                  fine=0.015, coarse=0.35, c_fine=0.24, c_coarse=0.2, hue=0.04, offset=tuple(rng.uniform(0, 1, 2)))
     glass = Noisy((0.13, 0.15, 0.19), fine=0.03, coarse=0.5, c_fine=0.25, c_coarse=0.5, hue=0.03,
                   offset=tuple(rng.uniform(0, 1, 2)))
@@ -359,7 +361,8 @@ class StreetScene:
         lat = CAM_LANE + 0.3 * float(self.weave(i))
         dlat = 0.3 * float(self.weave.derivative(i))
         yaw = float(self.path.heading(s)) + np.arctan2(dlat, self.speed[i]) + np.radians(0.3) * float(self.yaw_j(i))
-        R = rot_y(yaw) @ rot_x(np.radians(0.6) * float(self.pitch_j(i))) @ rot_z(np.radians(0.4) * float(self.roll_j(i)))
+        R = (rot_y(yaw) @ rot_x(np.radians(0.6) * float(self.pitch_j(i)))
+             @ rot_z(np.radians(0.4) * float(self.roll_j(i))))
         c = self.path.point(s, lat)
         c[1] = -CAM_HEIGHT
         return R, c

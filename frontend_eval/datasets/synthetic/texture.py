@@ -18,7 +18,8 @@ LOD_BIAS = 0.5  # levels of extra blur: a slightly smooth image keeps sub-pixel 
 
 
 def fractal_noise(rng: np.random.Generator, size: int, alphas: tuple[float, ...]) -> np.ndarray:
-    """Periodic spectral fractal noise (amplitude ~ f^-alpha, one channel per alpha), zero mean, unit std, (size, size, C)."""
+    """Periodic spectral fractal noise (amplitude ~ f^-alpha, one channel per alpha), zero mean, unit std,
+    (size, size, C)."""
     fy = np.fft.fftfreq(size)[:, None]
     fx = np.fft.fftfreq(size)[None, :]
     f = np.hypot(fx, fy)
@@ -115,19 +116,22 @@ class TextureBank:
         self.noise = MipTexture(fractal_noise(rng, size, (0.9, 1.4, 1.15)))
         self.size = size
 
-    def noise_at(self, ta: np.ndarray, tb: np.ndarray, fa: np.ndarray, fb: np.ndarray, texel: float | tuple[float, float],
-                 offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-        """Noise (M, 3) at metric surface coords with ``texel`` metres per texel (or (ta, tb) texels), filtered to the footprint."""
+    def noise_at(self, ta: np.ndarray, tb: np.ndarray, fa: np.ndarray, fb: np.ndarray,
+                 texel: float | tuple[float, float], offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """Noise (M, 3) at metric surface coords with ``texel`` metres per texel (or (ta, tb) texels), filtered to the
+        footprint."""
         tx, ty = _texel_pair(texel)
         level = np.log2(np.maximum(np.maximum(fa / tx, fb / ty), 1e-9)) + LOD_BIAS
         return self.noise.sample(ta / tx + offset[0] * self.size, tb / ty + offset[1] * self.size, level)
 
-    def noise_at2(self, ta: np.ndarray, tb: np.ndarray, fa: np.ndarray, fb: np.ndarray, texels: tuple, offsets: tuple) -> np.ndarray:
+    def noise_at2(self, ta: np.ndarray, tb: np.ndarray, fa: np.ndarray, fb: np.ndarray, texels: tuple,
+                  offsets: tuple) -> np.ndarray:
         """``noise_at`` at two scales in one texture lookup: (2M, 3), the first M rows at texels[0]."""
         (ax, ay), (bx, by) = _texel_pair(texels[0]), _texel_pair(texels[1])
         (oa, ob) = offsets
         big = np.log2(np.maximum(np.maximum(fa / ax, fb / ay), 1e-9))
-        big_b = big + np.log2(max(ax / bx, ay / by)) if (ax / bx == ay / by) else np.log2(np.maximum(np.maximum(fa / bx, fb / by), 1e-9))
+        big_b = (big + np.log2(max(ax / bx, ay / by)) if (ax / bx == ay / by)
+                 else np.log2(np.maximum(np.maximum(fa / bx, fb / by), 1e-9)))
         x = np.concatenate([ta / ax + oa[0] * self.size, ta / bx + ob[0] * self.size])
         y = np.concatenate([tb / ay + oa[1] * self.size, tb / by + ob[1] * self.size])
         return self.noise.sample(x, y, np.concatenate([big, big_b]) + LOD_BIAS)

@@ -79,7 +79,8 @@ class KittiWriter:
             frames.append([{"id": int(k), "T_w_o": [float(v) for v in T[:3, :4].ravel()]} for k, T, _ in rec.objects])
             sizes.update({int(k): [float(v) for v in size] for k, _, size in rec.objects})
         objects = {"convention": "T_w_o: object-to-world 3x4 row-major in the poses' world frame; object origin at "
-                                 "the car's ground centre, x right, y down, z forward; size = (width, height, length) m",
+                                 "the car's ground centre, x right, y down, z forward; "
+                                 "size = (width, height, length) m",
                    "objects": [{"id": k, "size": v} for k, v in sorted(sizes.items())],
                    "frames": frames}
         (self.seq / "dynamic_objects_gt.json").write_text(json.dumps(objects))
