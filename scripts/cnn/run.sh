@@ -5,7 +5,7 @@
 #      synth --no-traffic), then --init from it on the streets with traffic (11, 12); evaluate as in 1;
 #   2. KITTI: train on the 51 real frames of ../shared/data/kitti_odometry_sample (no ground truth used), then run
 #      the front-end on them with the learned predictor, orb_short side by side.
-# The outputs (and the configs) are under results/cnn.
+# The outputs are under results/cnn, the training configs beside this script.
 # Usage: bash scripts/cnn/run.sh   (from anywhere; CPU; WORK holds the bulky files)
 #        SECTIONS="pretrained" bash scripts/cnn/run.sh   runs only the named sections (synthetic pretrained kitti)
 set -euo pipefail
@@ -31,17 +31,17 @@ for seed in 11 12; do
 done
 [ -d "$WORK/test_street/sequences/street_s2" ] || frontend-eval synth --scene street --frames 60 --seed 2 "$WORK/test_street"
 if on synthetic; then
-/usr/bin/time -v frontend-eval train --config $HERE/train_synthetic.yaml --data "$WORK/train_street" \
+/usr/bin/time -v frontend-eval train --config $SCRIPTS/train_synthetic.yaml --data "$WORK/train_street" \
   --out "$WORK/ckpt_synthetic" --quiet --resume 2> "$WORK/train_synthetic.log" || { tail "$WORK/train_synthetic.log"; exit 1; }
 grep -E "^epoch|Maximum resident|Elapsed" "$WORK/train_synthetic.log" > $HERE/synthetic/train_log.txt || true
 keep "$WORK/ckpt_synthetic" $HERE/synthetic
 python $SCRIPTS/mask_auc.py "$WORK/ckpt_synthetic" "$WORK/test_street" $HERE/synthetic/mask_auc.json
 rm -rf "$WORK/run_synthetic"
-frontend-eval run --config $HERE/train_synthetic.yaml --data "$WORK/test_street" --methods frontend \
+frontend-eval run --config $SCRIPTS/train_synthetic.yaml --data "$WORK/test_street" --methods frontend \
   --predictor "network:$WORK/ckpt_synthetic" --out "$WORK/run_synthetic" --quiet
 mkdir -p $HERE/synthetic/network && cp -r "$WORK/run_synthetic"/{tables,snippets.csv,config.yaml,versions.json} $HERE/synthetic/network/
 rm -rf "$WORK/run_synthetic_simulated"
-frontend-eval run --config $HERE/train_synthetic.yaml --data "$WORK/test_street" --methods frontend \
+frontend-eval run --config $SCRIPTS/train_synthetic.yaml --data "$WORK/test_street" --methods frontend \
   --predictor simulated --out "$WORK/run_synthetic_simulated" --quiet
 mkdir -p $HERE/synthetic/simulated && cp -r "$WORK/run_synthetic_simulated"/{tables,snippets.csv} $HERE/synthetic/simulated/
 fi
@@ -51,7 +51,7 @@ if on pretrained; then
 for seed in 21 22; do
   [ -d "$WORK/static_street/sequences/street_s$seed" ] || frontend-eval synth --scene street --no-traffic --frames 100 --seed $seed "$WORK/static_street"
 done
-CFG=$HERE/train_synthetic_pretrained.yaml
+CFG=$SCRIPTS/train_synthetic_pretrained.yaml
 /usr/bin/time -v frontend-eval train --config $CFG --data "$WORK/static_street" --out "$WORK/ckpt_static" --quiet \
   --resume 2> "$WORK/train_static.log" || { tail "$WORK/train_static.log"; exit 1; }
 /usr/bin/time -v frontend-eval train --config $CFG --data "$WORK/train_street" --init "$WORK/ckpt_static" \
@@ -73,16 +73,16 @@ fi
 if ! on kitti; then
   :
 elif [ -d "$SHARED" ]; then
-  /usr/bin/time -v frontend-eval train --config $HERE/train_kitti.yaml --data "$SHARED" --out "$WORK/ckpt_kitti" \
+  /usr/bin/time -v frontend-eval train --config $SCRIPTS/train_kitti.yaml --data "$SHARED" --out "$WORK/ckpt_kitti" \
     --quiet --resume 2> "$WORK/train_kitti.log" || { tail "$WORK/train_kitti.log"; exit 1; }
   grep -E "^epoch|Maximum resident|Elapsed" "$WORK/train_kitti.log" > $HERE/kitti/train_log.txt || true
   keep "$WORK/ckpt_kitti" $HERE/kitti
   rm -rf "$WORK/run_kitti"
-  frontend-eval run --config $HERE/train_kitti.yaml --data "$SHARED" --methods frontend,orb_short \
+  frontend-eval run --config $SCRIPTS/train_kitti.yaml --data "$SHARED" --methods frontend,orb_short \
     --predictor "network:$WORK/ckpt_kitti" --out "$WORK/run_kitti" --quiet
   mkdir -p $HERE/kitti/network && cp -r "$WORK/run_kitti"/{tables,snippets.csv,config.yaml,versions.json} $HERE/kitti/network/
   rm -rf "$WORK/run_kitti_files"
-  frontend-eval run --config $HERE/train_kitti.yaml --data "$SHARED" --methods frontend \
+  frontend-eval run --config $SCRIPTS/train_kitti.yaml --data "$SHARED" --methods frontend \
     --predictor "files:$SHARED/predictions/mvs_gt_poses" --out "$WORK/run_kitti_files" --quiet
   mkdir -p $HERE/kitti/files_prior && cp -r "$WORK/run_kitti_files"/{tables,snippets.csv} $HERE/kitti/files_prior/
 else

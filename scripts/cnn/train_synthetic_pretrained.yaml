@@ -1,4 +1,4 @@
-# results/cnn: config of the pretrained synthetic experiment (scripts/cnn/run.sh, section 1b): the same for the
+# scripts/cnn: config of the pretrained synthetic experiment (scripts/cnn/run.sh, section 1b): the same for the
 # pretraining on static streets and for the training on traffic started from it (--init); windows of frames t-2, t, t+2.
 dataset: {height: 128, width: 416}
 evaluation: {snippet_length: 5}

@@ -1,4 +1,4 @@
-# results/cnn: training + evaluation config of the KITTI-sample experiment (51 real frames) (scripts/cnn/run.sh).
+# scripts/cnn: training + evaluation config of the synthetic-street experiment (scripts/cnn/run.sh).
 dataset: {height: 128, width: 416}
 evaluation: {snippet_length: 5}
 training:
