@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from .kernels import (PyramidLevel, align, argmax_classes, depth_search, posterior, pyramid, symmetric_9x9, tau2,
                       track_level)
-from .loader import available, disabled, lib, status, threads, usable
+from .loader import available, disabled, lib, status, threads
 
 __all__ = ["PyramidLevel", "align", "argmax_classes", "available", "depth_search", "disabled", "lib", "posterior",
-           "pyramid", "status", "symmetric_9x9", "tau2", "threads", "track_level", "usable"]
+           "pyramid", "status", "symmetric_9x9", "tau2", "threads", "track_level"]

@@ -13,7 +13,7 @@ from .loader import ffi, lib, threads
 
 
 def _api():
-    """(ffi, lib) of the loaded kernels (the callers checked usable() first)."""
+    """(ffi, lib) of the loaded kernels (the callers hold a native Backend: frontend.backend.Backend.kernels_apply)."""
     return ffi(), lib()
 
 

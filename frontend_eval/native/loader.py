@@ -89,9 +89,3 @@ def threads() -> int:
     of at least ``min_pixels_per_thread`` pixels per thread."""
     return max(1, torch.get_num_threads())
 
-
-def usable(*tensors) -> bool:
-    """The kernels apply: they are available and every tensor is a float32 CPU tensor."""
-    if lib() is None:
-        return False
-    return all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
