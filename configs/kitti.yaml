@@ -1,4 +1,4 @@
-# kitti.yaml: KITTI odometry / KITTI raw: 128x416 like SfMLearner, 5-frame snippets (Zhou ATE), constant-motion guess.
+# kitti.yaml: KITTI odometry / KITTI raw: 128x416 like SfMLearner, 5-frame snippets (Zhou ATE), constant-motion guess, a 3-level pyramid (a fourth level, 16x52 pixels, has minima biased toward too little forward motion: results/real).
 # Each key is named after the paper's symbol where there is one; the comment gives its meaning and unit.
 # Unknown keys are rejected by name. Regenerate with: python -m frontend_eval.config
 dataset:  # How sequences are read.
@@ -13,8 +13,8 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     max_frames: 10  # N: insert a keyframe once this many frames were tracked against the current one, frames
     min_valid_ratio: 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
   tracking:  # Direct image alignment, eq. (5) (paper §IV "Pose Estimation"; defaults after DSO and LSD-SLAM).
-    pyramid_levels: 4  # number of pyramid levels (level 0 = full resolution), -
-    iterations: [20, 20, 15, 10]  # max iterations per level, coarse -> fine, one per level, -
+    pyramid_levels: 3  # number of pyramid levels (level 0 = full resolution), -
+    iterations: [20, 15, 10]  # max iterations per level, coarse -> fine, one per level, -
     huber_delta: 0.03529411764705882  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
     w_affine: 0.0001  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
     solver: gn  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -

@@ -104,10 +104,14 @@ def dump_config(cfg: Config) -> str:
 
 # The presets in configs/*.yaml are these overrides of the defaults, written with every field's meaning and unit
 # by ``python -m frontend_eval.config`` (a test checks the files and this table agree).
+#: At 128x416 the alignment runs on 3 levels (down to 32x104), iterations coarse -> fine.
+_STREET_PYRAMID = {"tracking": {"pyramid_levels": 3, "iterations": [20, 15, 10]}}
 PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
     "kitti": (
-        "KITTI odometry / KITTI raw: 128x416 like SfMLearner, 5-frame snippets (Zhou ATE), constant-motion guess.",
-        {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}},
+        "KITTI odometry / KITTI raw: 128x416 like SfMLearner, 5-frame snippets (Zhou ATE), constant-motion guess, "
+        "a 3-level pyramid (a fourth level, 16x52 pixels, has minima biased toward too little forward motion: "
+        "results/real).",
+        {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}, "frontend": _STREET_PYRAMID},
     ),
     "scannet": (
         "ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion "
@@ -120,7 +124,7 @@ PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
     ),
     "synthetic": (
         "Synthetic street sequences from `frontend-eval synth` (KITTI layout): the KITTI preset.",
-        {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}},
+        {"dataset": {"height": 128, "width": 416}, "evaluation": {"snippet_length": 5}, "frontend": _STREET_PYRAMID},
     ),
 }
 

@@ -30,9 +30,8 @@ sources:
         max_frames: 10
         min_valid_ratio: 0.5
       tracking:
-        pyramid_levels: 4
+        pyramid_levels: 3
         iterations:
-        - 20
         - 20
         - 15
         - 10

@@ -4,12 +4,16 @@ the sim(3) ATE), resume after a kill, validation before work, and the paper's or
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from click.testing import CliRunner
-from frontend_eval.cli.main import main
 
+from frontend_eval.cli.main import main
+from frontend_eval.config import PRESET_OVERRIDES
 from frontend_eval.datasets.synthetic import generate
 from frontend_eval.reporting.tables import read_snippets
 from frontend_eval.trajectory_io import read_tum_trajectory
@@ -106,7 +110,9 @@ def test_resume_after_a_kill_gives_the_same_tables(street, street_run, tmp_path,
 
     monkeypatch.setattr(S, "run_unit", dies_on_third)
     cfg = tmp_path / "batch4.yaml"  # batches of 4 snippets: 15 units of work (5 batches x 3 settings)
-    cfg.write_text("dataset:\n  height: 128\n  width: 416\nevaluation:\n  batch_size: 4\n")
+    kitti = copy.deepcopy(PRESET_OVERRIDES["kitti"][1])  # what the uninterrupted run got, with smaller batches
+    kitti["evaluation"]["batch_size"] = 4
+    cfg.write_text(yaml.safe_dump(kitti))
     args = ["run", "--data", street, "--config", cfg, "--methods", "frontend", "--settings", "full,om_dw,none",
             "--quiet", "--out", out]
     res = invoke(*args)
