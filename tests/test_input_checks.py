@@ -241,8 +241,11 @@ def test_valid_parameters_still_load_and_iterations_are_ints():
     from frontend_eval.config import config_from_dict, load_config
     from frontend_eval.frontend.tracking import TrackingParams
 
-    for name in ("kitti", "scannet", "synthetic"):
-        assert load_config(name).frontend.tracking.iterations == (20, 20, 15, 10)
+    # the 128x416 presets align on 3 levels (results/real: a 16x52 fourth level biases the translation), ScanNet on 4
+    for name, iterations in (("kitti", (20, 15, 10)), ("scannet", (20, 20, 15, 10)), ("synthetic", (20, 15, 10))):
+        tracking = load_config(name).frontend.tracking
+        assert tracking.iterations == iterations and tracking.pyramid_levels == len(iterations)
+        assert all(type(v) is int for v in tracking.iterations)
     cfg = config_from_dict({"frontend": {"tracking": {"iterations": [5, 0, 3.0, 1],
                                                       "max_translation_jump": float("inf")},
                                          "depth_search": {"ncc_threshold": -1.0}}})
