@@ -27,9 +27,8 @@ from frontend_eval.datasets.synthetic import generate
 from frontend_eval.datasets.tum_rgbd import TumRgbdSequence, read_file_list
 from frontend_eval.errors import DataError
 from frontend_eval.trajectory_io import read_kitti_poses, read_tum_trajectory
-from tests.support import KITTI_07, needs
+from tests.support import KITTI_07, KITTI_SAMPLE, needs
 from tests.support.layouts import (
-    KITTI_SAMPLE,
     fmt,
     gradient_image,
     matrix_text,

@@ -20,7 +20,8 @@ from frontend_eval.datasets.kitti_odometry import (
 )
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.labels import CITYSCAPES19
-from tests.support.layouts import KITTI_SAMPLE, write_kitti_odometry
+from tests.support import KITTI_SAMPLE
+from tests.support.layouts import write_kitti_odometry
 
 
 def test_gray_only_intrinsics_times_poses(tmp_path):

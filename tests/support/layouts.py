@@ -7,8 +7,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tests.support import KITTI_SAMPLE, SHARED  # noqa: F401  (re-exported for the reader tests)
-
 
 def gradient_image(hw: tuple[int, int], channels: int = 1, seed: int = 0) -> np.ndarray:
     """A uint8 test image with some texture."""
