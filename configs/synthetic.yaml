@@ -18,6 +18,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     huber_delta: 0.03529411764705882  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
     w_affine: 0.0001  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
     solver: gn  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
+    normalisation: depth  # 'depth': eq. (5) over the pixels with depth, those out of view at huber(delta); 'valid': over |V| as printed in the paper, -
     lm_lambda0: 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
     min_valid_ratio: 0.1  # fail below this |V| / (#pixels with valid depth) at level 0, fraction
     step_tol: 0.0001  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
@@ -27,6 +28,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     max_rotation_jump_deg: 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
     accumulate_float64: false  # form J^T W J in float64 (else float32 row sums, added up in float64), -
+    check_coarse_levels: true  # a finer level starts from the coarser level's result only where its own cost is not lower at the coarser level's start (else from that start), -
     multistart_levels: 1  # coarsest levels on which extra initial guesses are aligned before picking one, -
     cpu_chunk_pixels: 65536  # on the CPU, align at most this many pixels (batch x level) at a time, so the working set stays in cache (0: the whole batch at once), pixels
     min_affine_gain: 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -

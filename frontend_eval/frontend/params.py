@@ -9,7 +9,7 @@ import numpy as np
 from ..predictors.base import InvalidPrediction
 from ..validation import Choice, check_number
 
-__all__ = ["DepthSearchParams", "FrontendParams", "KeyframeParams", "PatchDepth", "PosteriorParams",
+__all__ = ["DepthSearchParams", "FrontendParams", "KeyframeParams", "Normalisation", "PatchDepth", "PosteriorParams",
            "SemanticParams", "Solver", "TrackingParams", "check_iterations"]
 
 
@@ -18,6 +18,15 @@ class Solver(Choice):
 
     GN = "gn"
     LM = "lm"
+
+
+class Normalisation(Choice):
+    """What eq. (5)'s data term is averaged over: the pixels in view V, as printed (1/|V|), or all pixels with a
+    valid inverse depth D, those that left V charged the Huber cost of one threshold residual, huber(δ) = δ²/2
+    (1/|D|): without that charge a pose that pushes hard pixels out of view looks cheaper (results/real)."""
+
+    VALID = "valid"
+    DEPTH = "depth"
 
 
 class PatchDepth(Choice):
@@ -37,6 +46,8 @@ class TrackingParams:
     huber_delta: float = 9.0 / 255.0  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
     w_affine: float = 1e-4  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
     solver: Solver = Solver.GN  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
+    normalisation: Normalisation = Normalisation.DEPTH  # 'depth': eq. (5) over the pixels with depth, those out of
+    #                                 view at huber(delta); 'valid': over |V| as printed in the paper, -
     lm_lambda0: float = 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
     min_valid_ratio: float = 0.1  # fail below this |V| / (#pixels with valid depth) at level 0, fraction
     step_tol: float = 1e-4  # converged when ||increment|| (8 params: m, rad, -, -) falls below this
@@ -46,6 +57,8 @@ class TrackingParams:
     max_rotation_jump_deg: float = 30.0  # fail if the rotation moves further than this from the guess, degrees
     max_cost_increase: float = 0.5  # fail if the final cost exceeds the guess's cost by this fraction, -
     accumulate_float64: bool = False  # form J^T W J in float64 (else float32 row sums, added up in float64), -
+    check_coarse_levels: bool = True  # a finer level starts from the coarser level's result only where its own cost
+    #                                   is not lower at the coarser level's start (else from that start), -
     multistart_levels: int = 1  # coarsest levels on which extra initial guesses are aligned before picking one, -
     cpu_chunk_pixels: int = 65536  # on the CPU, align at most this many pixels (batch x level) at a time, so the
     #                                working set stays in cache (0: the whole batch at once), pixels
@@ -60,6 +73,7 @@ class TrackingParams:
         check_number("huber_delta", self.huber_delta, gt=0)
         check_number("w_affine", self.w_affine, ge=0)
         object.__setattr__(self, "solver", Solver.parse(self.solver, "solver"))
+        object.__setattr__(self, "normalisation", Normalisation.parse(self.normalisation, "normalisation"))
         check_number("lm_lambda0", self.lm_lambda0, gt=0)
         check_number("min_valid_ratio", self.min_valid_ratio, ge=0, le=1)
         check_number("step_tol", self.step_tol, gt=0)
@@ -70,6 +84,8 @@ class TrackingParams:
         check_number("max_cost_increase", self.max_cost_increase, ge=0, finite=False)
         if not isinstance(self.accumulate_float64, (bool, np.bool_)):
             raise ValueError(f"accumulate_float64 must be true or false, got {self.accumulate_float64!r}")
+        if not isinstance(self.check_coarse_levels, (bool, np.bool_)):
+            raise ValueError(f"check_coarse_levels must be true or false, got {self.check_coarse_levels!r}")
         check_number("multistart_levels", self.multistart_levels, ge=0, integer=True)
         check_number("cpu_chunk_pixels", self.cpu_chunk_pixels, ge=0, integer=True)
         check_number("min_affine_gain", self.min_affine_gain, ge=0)

@@ -2,10 +2,18 @@
 
     E(T, a, b) = (1/|V|) Σ_{p∈V} W(p) · huber(r(p))  +  w[(a−1)² + b²],    r(p) = I_f(Π(p; T, μ)) − (a·I_kf(p) + b)
 
+as printed (Normalisation.VALID), or by default (Normalisation.DEPTH) averaged over the pixels D with valid inverse
+depth, those that left V charged huber(δ) = δ²/2, the cost of one threshold residual:
+
+    E_D(T, a, b) = (1/|D|) [Σ_{p∈V} W(p) · huber(r(p)) + (δ²/2) Σ_{p∈D∖V} W(p)]  +  w[(a−1)² + b²]
+
+(1/|V| alone rewards a pose that pushes high-residual pixels out of view: results/real, cause 2).
+
 - warp_residuals: the warp of eqs. (2)-(3) and the residual r of eq. (5) against the affine brightness a·I_kf + b
   (DSO's affine brightness transfer);
 - huber_loss, huber_weight: the Huber norm of the data term, minimised by iteratively re-weighted least squares;
-- residual_sums, affine_regulariser, photometric_objective: eq. (5) normalised by |V| plus the regulariser;
+- residual_sums, normaliser, affine_regulariser, photometric_objective: eq. (5)'s data term, normalised by |V| or
+  |D|, plus the regulariser;
 - jacobian, normal_equations: the IRLS Gauss-Newton system of eq. (5) in the 8 parameters (v, ω, a, b).
 
 The damped step solved from the normal equations is frontend/solver.py's; the C kernels (frontend_eval.native,
@@ -25,10 +33,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .params import Normalisation
 from .pyramid import Level
 
 __all__ = ["Warp", "abs_error", "affine_regulariser", "huber_loss", "huber_weight", "jacobian", "normal_equations",
-           "photometric_objective", "residual_sums", "warp_residuals"]
+           "normaliser", "photometric_objective", "residual_sums", "warp_residuals"]
 
 
 def huber_loss(r: Tensor, delta: float) -> Tensor:
@@ -84,11 +93,20 @@ def warp_residuals(lv: Level, T: Tensor, ab: Tensor, min_z: float) -> Warp:
     return Warp(r, valid, Y, xy, iz, vals[:, 1:])
 
 
-def residual_sums(w: Warp, W: Tensor, delta: float) -> np.ndarray:
-    """The two sums of eq. (5)'s data term, (|V|, Σ_V W huber(r)) per element, float64 numpy: -> (B, 2)."""
-    loss = huber_loss(w.r, delta).mul_(W)  # r = 0 outside V
-    out = torch.stack([w.valid.sum((1, 2)), loss.sum((1, 2))], 1)
+def residual_sums(w: Warp, lv: Level, delta: float) -> np.ndarray:
+    """The sums of eq. (5)'s data term per element, (|V|, Σ_V W huber(r), |D|, Σ_{D∖V} W) with D the level's pixels
+    with valid inverse depth, float64 numpy: -> (B, 4)."""
+    loss = huber_loss(w.r, delta).mul_(lv.W)  # r = 0 outside V
+    left = (lv.depth_ok.to(w.valid.dtype) - w.valid).mul_(lv.W)  # V ⊆ D
+    out = torch.stack([w.valid.sum((1, 2)), loss.sum((1, 2)), lv.depth_ok.sum((1, 2)).to(loss.dtype),
+                       left.sum((1, 2))], 1)
     return out.cpu().numpy().astype(np.float64)
+
+
+def normaliser(sums: np.ndarray, normalisation: Normalisation) -> np.ndarray:
+    """The count eq. (5)'s data term is averaged over, |V| (VALID, as printed) or |D| (DEPTH), from residual_sums
+    (B,4) -> (B,)."""
+    return sums[:, 2] if normalisation == Normalisation.DEPTH else sums[:, 0]
 
 
 def affine_regulariser(ab: np.ndarray, w_affine: float) -> np.ndarray:
@@ -96,13 +114,14 @@ def affine_regulariser(ab: np.ndarray, w_affine: float) -> np.ndarray:
     return w_affine * ((ab[:, 0] - 1.0) ** 2 + ab[:, 1] ** 2)
 
 
-def photometric_objective(sums: np.ndarray, ab: np.ndarray, w_affine: float) -> np.ndarray:
-    """Eq. (5): Σ_V W huber(r) / |V| + w[(a−1)² + b²] from residual_sums (B,2) and ab (B,2), inf where |V| = 0
-    -> (B,) float64."""
-    n, data = sums[:, 0], sums[:, 1]
+def photometric_objective(sums: np.ndarray, ab: np.ndarray, w_affine: float, delta: float,
+                          normalisation: Normalisation = Normalisation.DEPTH) -> np.ndarray:
+    """Eq. (5): Σ_V W huber(r) / |V| + w[(a−1)² + b²] (VALID), or E_D = (Σ_V W huber(r) + δ²/2 Σ_{D∖V} W) / |D|
+    + w[(a−1)² + b²] (DEPTH), from residual_sums (B,4) and ab (B,2), inf where |V| = 0 -> (B,) float64."""
+    data = sums[:, 1] + (0.5 * delta * delta * sums[:, 3] if normalisation == Normalisation.DEPTH else 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        cost = data / n + affine_regulariser(ab, w_affine)
-    return np.where(n > 0, cost, np.inf)
+        cost = data / normaliser(sums, normalisation) + affine_regulariser(ab, w_affine)
+    return np.where(sums[:, 0] > 0, cost, np.inf)
 
 
 def abs_error(w: Warp, W: Tensor) -> Tensor:
@@ -144,11 +163,12 @@ def jacobian(lv: Level, w: Warp) -> Tensor:
     return J
 
 
-def normal_equations(lv: Level, w: Warp, n_valid: np.ndarray, ab: np.ndarray, delta: float, w_affine: float,
+def normal_equations(lv: Level, w: Warp, n_norm: np.ndarray, ab: np.ndarray, delta: float, w_affine: float,
                      accumulate_float64: bool = False):
-    """IRLS Gauss-Newton system of eq. (5): H = JᵀΩJ/|V| + 2w·E_ab, g = JᵀΩr/|V| + 2w(a−1, b), Ω = W·huber_weight(r)
-    on V (E_ab: ones on the a, b diagonal): n_valid (B,) |V|, ab (B,2) -> H (B,8,8), g (B,8), float64 numpy (the
-    per-row sums in the level's dtype, added up in float64, unless accumulate_float64)."""
+    """IRLS Gauss-Newton system of eq. (5): H = JᵀΩJ/n + 2w·E_ab, g = JᵀΩr/n + 2w(a−1, b), Ω = W·huber_weight(r)
+    on V (E_ab: ones on the a, b diagonal; the charge of the pixels outside V is constant in a step): n_norm (B,) the
+    normaliser n (|V| or |D|), ab (B,2) -> H (B,8,8), g (B,8), float64 numpy (the per-row sums in the level's dtype,
+    added up in float64, unless accumulate_float64)."""
     B, H_, W_ = lv.shape
     J = jacobian(lv, w)
     omega = huber_weight(w.r, delta).mul_(lv.W).mul_(w.valid)
@@ -159,7 +179,7 @@ def normal_equations(lv: Level, w: Warp, n_valid: np.ndarray, ab: np.ndarray, de
         J, Jw = J.double(), Jw.double()
     A = torch.bmm(Jw.view(B * H_, 9, W_), J.view(B * H_, 9, W_).transpose(1, 2))  # rows of [[H, g], [gᵀ, rᵀΩr]]
     A = A.view(B, H_, 9, 9).sum(1, dtype=torch.float64).cpu().numpy()
-    A /= np.maximum(n_valid, 1.0)[:, None, None]
+    A /= np.maximum(n_norm, 1.0)[:, None, None]
     Hm, g = A[:, :8, :8], A[:, :8, 8]
     w2 = 2.0 * w_affine  # the regulariser's gradient and Hessian
     Hm[:, 6, 6] += w2

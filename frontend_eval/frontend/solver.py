@@ -19,7 +19,7 @@ import torch
 from .. import geometry as G
 from .chunking import chunk_size
 from .params import Solver, TrackingParams
-from .photometric import normal_equations, photometric_objective, residual_sums, warp_residuals
+from .photometric import normal_equations, normaliser, photometric_objective, residual_sums, warp_residuals
 from .pyramid import Level
 
 __all__ = ["align_level", "align_pyramid", "damped_step"]
@@ -61,16 +61,17 @@ def _select(mask: np.ndarray, new, old):
 
 
 def _evaluate(lv: Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams):
-    """The warp, residual_sums and eq. (5) at T (B,4,4), ab (B,2) float64 numpy -> (Warp, sums (B,2), cost (B,))."""
+    """The warp, residual_sums and eq. (5) at T (B,4,4), ab (B,2) float64 numpy -> (Warp, sums (B,4), cost (B,))."""
     dt, dev = lv.I_kf.dtype, lv.I_kf.device
     w = warp_residuals(lv, torch.from_numpy(T).to(dev, dt), torch.from_numpy(ab).to(dev, dt), params.min_z)
-    sums = residual_sums(w, lv.W, params.huber_delta)
-    return w, sums, photometric_objective(sums, ab, params.w_affine)
+    sums = residual_sums(w, lv, params.huber_delta)
+    return w, sums, photometric_objective(sums, ab, params.w_affine, params.huber_delta, params.normalisation)
 
 
 def _normal(lv: Level, w, sums: np.ndarray, ab: np.ndarray, params: TrackingParams):
     """normal_equations with the tracking parameters -> (H (B,8,8), g (B,8))."""
-    return normal_equations(lv, w, sums[:, 0], ab, params.huber_delta, params.w_affine, params.accumulate_float64)
+    return normal_equations(lv, w, normaliser(sums, params.normalisation), ab, params.huber_delta, params.w_affine,
+                            params.accumulate_float64)
 
 
 def align_level(lv: Level, T: np.ndarray, ab: np.ndarray, active: np.ndarray, n_iter: int, params: TrackingParams,
@@ -137,24 +138,54 @@ def _align_chunked(lv: Level, T, ab, active, n_iter, params: TrackingParams, ite
     return tuple(np.concatenate(x) for x in zip(*parts))
 
 
+def _checked_start(lv: Level, T: np.ndarray, ab: np.ndarray, T_in: np.ndarray, params: TrackingParams):
+    """The start of a finer level: the coarser levels' pose T, or where this level's eq. (5) is lower at the
+    pyramid's start pose T_in (with the a, b estimated so far, ab), that pose (TrackingParams.check_coarse_levels)
+    -> (T, ab)."""
+    if not params.check_coarse_levels:
+        return T, ab
+    cost_new = _chunked_cost(lv, T, ab, params)
+    cost_in = _chunked_cost(lv, T_in, ab, params)  # the start's pose with the affine a, b estimated so far
+    with np.errstate(invalid="ignore"):
+        back = cost_in < cost_new
+    return _select(back, T_in, T), ab
+
+
+def _chunked_cost(lv: Level, T: np.ndarray, ab: np.ndarray, params: TrackingParams) -> np.ndarray:
+    """Eq. (5) at one level for T (B,4,4), ab (B,2), over cache-sized chunks of the batch -> (B,)."""
+    B, H, W = lv.shape
+    c = chunk_size(B, H * W, lv.I_kf.device, params.cpu_chunk_pixels)
+    return np.concatenate([_evaluate(lv.narrow(s, min(c, B - s)), T[s : s + c], ab[s : s + c], params)[2]
+                           for s in range(0, B, c)])
+
+
 def align_pyramid(levels: list[Level], Ts, abs_, act, n_multi: int, params: TrackingParams):
     """Coarse to fine by align_level: C starts per element (Ts (C,B,4,4), abs_ (C,B,2), act (C,B), float64 / bool
-    numpy) on the coarsest n_multi levels, then the start of lowest cost there on the finer levels
+    numpy) on the coarsest n_multi levels, then the start of lowest cost there on the finer levels; each finer
+    level starts from the coarser levels' result unless its own cost is lower at the pyramid's start (a coarse
+    level's minimum can be biased away from the fine levels' one: _checked_start)
     -> (T (B,4,4), ab (B,2), iterations (B,) int64, chosen start (B,) int64)."""
     C, B = Ts.shape[:2]
     Ts, abs_, act = Ts.reshape(C * B, 4, 4), abs_.reshape(C * B, 2), act.reshape(C * B)
     iters = np.zeros(C * B, dtype=np.int64)
     lvl_order = list(reversed(range(params.pyramid_levels)))
-    for lvl in lvl_order[:n_multi]:
+    T_in = Ts
+    for k, lvl in enumerate(lvl_order[:n_multi]):
         n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
-        Ts, abs_, cost_c = _align_chunked(levels[lvl].repeat(C), Ts, abs_, act, n_iter, params, iters)
+        lv = levels[lvl].repeat(C)
+        if k > 0:
+            Ts, abs_ = _checked_start(lv, Ts, abs_, T_in, params)
+        Ts, abs_, cost_c = _align_chunked(lv, Ts, abs_, act, n_iter, params, iters)
     sel = np.zeros(B, dtype=np.int64)
     if C > 1:
         sel = np.where(act, cost_c, np.inf).reshape(C, B).argmin(0)
         pick = sel * B + np.arange(B)
         Ts, abs_, act = Ts[pick], abs_[pick], act[pick]
+        T_in = T_in[pick]
         iters = iters.reshape(C, B).sum(0)
     for lvl in lvl_order[n_multi:]:
         n_iter = params.iterations[params.pyramid_levels - 1 - lvl]
+        if lvl != lvl_order[0]:
+            Ts, abs_ = _checked_start(levels[lvl], Ts, abs_, T_in, params)
         Ts, abs_, _ = _align_chunked(levels[lvl], Ts, abs_, act, n_iter, params, iters)
     return Ts, abs_, iters, sel

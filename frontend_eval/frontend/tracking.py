@@ -4,7 +4,8 @@
 
 with W(p) = α/(α+β) (the mean inlier probability; the caller passes the map), μ the keyframe inverse depth,
 Π the projection of eqs. (2)-(3), V the pixels with valid inverse depth that project in front of the current
-camera and inside the current image.
+camera and inside the current image. By default (TrackingParams.normalisation 'depth') the data term is averaged
+over all pixels D with valid inverse depth instead, those outside V charged huber(δ) (photometric.py).
 
 Solved by Gauss–Newton (default) or Levenberg–Marquardt (DSO's λ schedule) on 8 parameters — a left-multiplicative
 SE(3) increment δ = (v, ω) composed as T ← exp(δ)·T, and a, b — with analytic Jacobians, Huber by IRLS, coarse to
@@ -34,7 +35,7 @@ from frontend_eval import geometry as G
 from frontend_eval import native
 
 from .backend import Backend, select_backend
-from .params import Solver, TrackingParams, check_iterations
+from .params import Normalisation, Solver, TrackingParams, check_iterations
 from .photometric import abs_error, photometric_objective, residual_sums, warp_residuals
 from .pyramid import Level, build_levels, median_depth, pyramid_cameras
 from .solver import align_pyramid
@@ -76,8 +77,9 @@ def _level_objective(lv: Level, T: Tensor, ab: Tensor, params: TrackingParams):
     """Eq. (5), |V| and Σ_V W|r| / |V| at one level for T (B,4,4), ab (B,2) in the level's dtype
     -> (cost, |V| int64, error), (B,) tensors on the level's device."""
     w = warp_residuals(lv, T, ab, params.min_z)
-    sums = residual_sums(w, lv.W, params.huber_delta)
-    cost = photometric_objective(sums, ab.detach().cpu().double().numpy(), params.w_affine)
+    sums = residual_sums(w, lv, params.huber_delta)
+    cost = photometric_objective(sums, ab.detach().cpu().double().numpy(), params.w_affine, params.huber_delta,
+                                 params.normalisation)
     dev, dt = lv.I_kf.device, lv.I_kf.dtype
     return (torch.from_numpy(cost).to(dev, dt), torch.from_numpy(np.rint(sums[:, 0]).astype(np.int64)).to(dev),
             abs_error(w, lv.W))
@@ -201,7 +203,8 @@ def _track_native(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params
     T, ab, lvl0, iters, sel = native.align(
         [(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam) for lv in levels], Ts, abs_, active,
         params.iterations[::-1], n_multi, params.solver == Solver.LM, params.min_z, params.huber_delta,
-        params.w_affine, params.lm_lambda0, params.step_tol, params.rel_cost_tol)
+        params.w_affine, params.lm_lambda0, params.step_tol, params.rel_cost_tol,
+        by_depth=params.normalisation == Normalisation.DEPTH, check_levels=params.check_coarse_levels)
     idx = np.arange(B)
     return _Aligned(T=T.astype(np.float32).astype(np.float64), ab=ab.astype(np.float32).astype(np.float64),
                     T0=starts_np[sel, idx], init_finite=init_finite[sel, idx], cost=lvl0[:, 0], cost_init=lvl0[:, 3],

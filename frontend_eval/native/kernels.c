@@ -48,8 +48,11 @@
    Per pixel p with valid depth: Y = R X + t, (x, y) = Y_xy / max(z, min_z), u = fx x + s y + cx, v = fy y + cy;
    p is in V when z > min_z and 0 <= u <= W-1, 0 <= v <= H-1. I, fx dI/du, fy dI/dv of the current frame are
    sampled bilinearly at (u, v) (pixel-centre convention, taps outside the image count as 0), r = I - (a I_kf + b).
-   Per element: |V|, sum_V W huber(r), sum_V W |r|, and with want_normal the upper triangle of
-   sum_V W/max(|r|, delta) j j^T, j = [dr/dv (3), dr/domega (3), -I_kf, -1, r] (the 9x9 [[H, g], [g^T, .]]). */
+   Per element: |V|, sum_V W huber(r), sum_V W |r|, |D| (the pixels with valid depth), sum_{D\V} W (the weight of
+   those that left V), and with want_normal the upper triangle of sum_V W/max(|r|, delta) j j^T,
+   j = [dr/dv (3), dr/domega (3), -I_kf, -1, r] (the 9x9 [[H, g], [g^T, .]]). */
+
+enum { NSUMS = 50 }; /* 45 upper-triangle entries, |V|, sum W huber, sum W |r|, |D|, sum_{D\V} W */
 
 typedef struct {
     int B, H, W;
@@ -58,7 +61,7 @@ typedef struct {
     double min_z, delta;
     int want_normal;
     const unsigned char *active; /* (B,) 0: skip the element (its sums are 0); NULL: all */
-    double *rows; /* (B*H, 48): 45 upper-triangle entries, |V|, sum W huber, sum W |r| */
+    double *rows; /* (B*H, NSUMS) */
 } track_args;
 
 typedef struct {
@@ -106,7 +109,7 @@ HOT static void track_rows(const track_args *A, int row0, int row1)
 {
     const int H = A->H, W = A->W, N = H * W;
     const int Wp = (W + LANES - 1) / LANES * LANES;
-    float *buf = (float *)calloc((size_t)18 * Wp, sizeof(float));
+    float *buf = (float *)calloc((size_t)20 * Wp, sizeof(float));
     int *ibuf = (int *)calloc((size_t)3 * Wp, sizeof(int));
     if (!buf || !ibuf) {
         free(buf);
@@ -122,13 +125,14 @@ HOT static void track_rows(const track_args *A, int row0, int row1)
     float *restrict los = buf + (size_t)11 * Wp, *restrict abr = buf + (size_t)12 * Wp;
     float *restrict du = buf + (size_t)13 * Wp, *restrict dv = buf + (size_t)14 * Wp;
     float *restrict smp = buf + (size_t)15 * Wp; /* 3 rows: I, gx, gy sampled */
+    float *restrict dep = buf + (size_t)18 * Wp, *restrict left = buf + (size_t)19 * Wp; /* in D, W on D \ V */
     int *restrict p00 = ibuf, *restrict su = ibuf + Wp, *restrict sv = ibuf + 2 * (size_t)Wp;
-    float acc[48][LANES];
+    float acc[NSUMS][LANES];
     const int normal = A->want_normal;
     for (int row = row0; row < row1; ++row) {
         const int b = row / H, i = row % H;
         if (A->active && !A->active[b]) {
-            memset(A->rows + (size_t)48 * row, 0, 48 * sizeof(double));
+            memset(A->rows + (size_t)NSUMS * row, 0, NSUMS * sizeof(double));
             continue;
         }
         const double *T = A->T + 12 * b, *cam = A->cam + 5 * b;
@@ -160,6 +164,7 @@ HOT static void track_rows(const track_args *A, int row0, int row1)
             su[j] = u0 + 1 < W; /* du = 0 (dv = 0) where the right (lower) tap is cut */
             sv[j] = (v0 + 1 < H) * W;
             cnt[j] = valid;
+            dep[j] = (float)(ok[j] != 0.f);
         }
         bilinear_taps(W, normal ? 3 : 1, (size_t)N, S0, p00, su, sv, du, dv, smp, (size_t)Wp); /* stage 2 */
 #pragma GCC ivdep
@@ -171,6 +176,7 @@ HOT static void track_rows(const track_args *A, int row0, int row1)
             abr[j] = wv * ar;
             J8[j] = r;
             om[j] = wv / MAXF(ar, delta);
+            left[j] = Wt[j] * (dep[j] - cnt[j]);
         }
         if (normal) {
 #pragma GCC ivdep
@@ -196,6 +202,8 @@ HOT static void track_rows(const track_args *A, int row0, int row1)
                 acc[45][l] += cnt[j0 + l];
                 acc[46][l] += los[j0 + l];
                 acc[47][l] += abr[j0 + l];
+                acc[48][l] += dep[j0 + l];
+                acc[49][l] += left[j0 + l];
             }
             if (!normal)
                 continue;
@@ -209,8 +217,8 @@ HOT static void track_rows(const track_args *A, int row0, int row1)
                         acc[e][l] += wj[l] * J[q][j0 + l];
             }
         }
-        double *out = A->rows + (size_t)48 * row;
-        for (int e = 0; e < 48; ++e) {
+        double *out = A->rows + (size_t)NSUMS * row;
+        for (int e = 0; e < NSUMS; ++e) {
             double sum = 0.0;
             for (int l = 0; l < LANES; ++l)
                 sum += acc[e][l];
@@ -287,14 +295,14 @@ static void track_set_range(void *job, int row0, int row1)
     ((track_job *)job)->row1 = row1;
 }
 
-/* An image's 48 sums from its H rows' partial sums, added in row order (so fe_track_level and fe_align's
+/* An image's NSUMS sums from its H rows' partial sums, added in row order (so fe_track_level and fe_align's
    evaluations give the same sums). */
-static void sum_rows(const double *rows, int H, double out[48])
+static void sum_rows(const double *rows, int H, double out[NSUMS])
 {
-    memset(out, 0, 48 * sizeof(double));
+    memset(out, 0, NSUMS * sizeof(double));
     for (int i = 0; i < H; ++i)
-        for (int e = 0; e < 48; ++e)
-            out[e] += rows[(size_t)48 * i + e];
+        for (int e = 0; e < NSUMS; ++e)
+            out[e] += rows[(size_t)NSUMS * i + e];
 }
 
 /* kernels.h. -1 when the row buffer cannot be allocated. */
@@ -302,19 +310,19 @@ int fe_track_level(int B, int H, int W, const float *X, const float *I_kf, const
                    const float *I_stack, const double *cam, const double *T, const double *ab,
                    const fe_track_params *params, const unsigned char *active, int nthreads, double *out)
 {
-    double *rows = (double *)malloc(sizeof(double) * 48 * (size_t)B * H);
+    double *rows = (double *)malloc(sizeof(double) * NSUMS * (size_t)B * H);
     if (!rows)
         return -1;
     track_args args = {B, H, W, X, I_kf, Wt, depth_ok, I_stack, cam, T, ab, params->min_z, params->delta,
                        params->want_normal, active, rows};
-    for (size_t k = 0; k < (size_t)48 * B * H; ++k)
+    for (size_t k = 0; k < (size_t)NSUMS * B * H; ++k)
         rows[k] = NAN; /* rows a thread could not compute (no memory) stay NaN */
     track_job jobs[64];
     for (int t = 0; t < 64; ++t)
         jobs[t].a = &args;
     parallel_rows(track_thread, jobs, sizeof(track_job), B * H, nthreads, track_set_range);
     for (int b = 0; b < B; ++b)
-        sum_rows(rows + (size_t)48 * H * b, H, out + 48 * (size_t)b);
+        sum_rows(rows + (size_t)NSUMS * H * b, H, out + NSUMS * (size_t)b);
     free(rows);
     return 0;
 }
@@ -863,7 +871,7 @@ typedef struct {
     int failed; /* a buffer could not be allocated */
 } align_args;
 
-/* One evaluation of element b at level l: the 48 sums of fe_track_level for that element. */
+/* One evaluation of element b at level l: the NSUMS sums of fe_track_level for that element. */
 static void eval_element(const align_args *A, int l, int b, const double *T, const double *ab, int want_normal,
                          double *rows, double *out)
 {
@@ -876,31 +884,41 @@ static void eval_element(const align_args *A, int l, int b, const double *T, con
     track_args args = {1, H, W, lv->X + 3 * N * b, lv->I_kf + N * b, lv->Wt + N * b, lv->depth_ok + N * b,
                        lv->I_stack + 3 * N * b, lv->cam + 5 * (size_t)b, T12, ab, A->prm.min_z, A->prm.delta,
                        want_normal, NULL, rows};
-    for (size_t k = 0; k < (size_t)48 * H; ++k)
+    for (size_t k = 0; k < (size_t)NSUMS * H; ++k)
         rows[k] = NAN;
     track_rows(&args, 0, H);
     sum_rows(rows, H, out);
 }
 
-/* Eq. (5) from the sums: sum W huber / |V| + w[(a-1)^2 + b^2], inf where |V| = 0
-   (photometric.photometric_objective). */
-static double cost_of(const double *S, const double *ab, double w_affine)
+/* The data term's normaliser: |D| (by_depth) or |V| (photometric.normaliser). */
+static inline double normaliser_of(const double *S, int by_depth)
+{
+    return by_depth ? S[48] : S[45];
+}
+
+/* Eq. (5) from the sums: sum_V W huber / |V| + w[(a-1)^2 + b^2] (by_depth 0), or with the pixels that left V
+   charged huber(delta) = delta^2 / 2, (sum_V W huber + delta^2/2 sum_{D\V} W) / |D| + w[...] (by_depth 1); inf where
+   |V| = 0 (photometric.photometric_objective). */
+static double cost_of(const double *S, const double *ab, const fe_align_params *P)
 {
     if (!(S[45] > 0.0))
         return INFINITY;
-    return S[46] / S[45] + w_affine * ((ab[0] - 1.0) * (ab[0] - 1.0) + ab[1] * ab[1]);
+    const double data = P->by_depth ? S[46] + 0.5 * P->delta * P->delta * S[49] : S[46];
+    return data / normaliser_of(S, P->by_depth) + P->w_affine * ((ab[0] - 1.0) * (ab[0] - 1.0) + ab[1] * ab[1]);
 }
 
-/* H = delta A_8x8 / |V| + 2w E_ab, g = delta A_:8,8 / |V| + 2w (a-1, b) (the system of
+/* H = delta A_8x8 / n + 2w E_ab, g = delta A_:8,8 / n + 2w (a-1, b), n = |V| or |D| (the system of
    photometric.normal_equations). */
-static void system_of(const double *S, const double *ab, double delta, double w_affine, double Hm[64], double g[8])
+static void system_of(const double *S, const double *ab, const fe_align_params *P, double Hm[64], double g[8])
 {
+    const double delta = P->delta, w_affine = P->w_affine;
     double A[9][9];
     int e = 0;
     for (int p = 0; p < 9; ++p)
         for (int q = p; q < 9; ++q, ++e)
             A[p][q] = A[q][p] = S[e];
-    const double s = delta / (S[45] > 1.0 ? S[45] : 1.0);
+    const double n = normaliser_of(S, P->by_depth);
+    const double s = delta / (n > 1.0 ? n : 1.0);
     for (int p = 0; p < 8; ++p) {
         for (int q = 0; q < 8; ++q)
             Hm[8 * p + q] = A[p][q] * s;
@@ -1007,20 +1025,20 @@ static void mat4_mul(const double *X, const double *Y, double *Z)
             Z[4 * i + j] = X[4 * i] * Y[j] + X[4 * i + 1] * Y[4 + j] + X[4 * i + 2] * Y[8 + j] + X[4 * i + 3] * Y[12 + j];
 }
 
-/* solver.align_level for one element at level l: T (16), ab (2), S (48, the sums at T, ab) updated in place; returns
+/* solver.align_level for one element at level l: T (16), ab (2), S (NSUMS, the sums at T, ab) updated in place; returns
    the cost at the returned state and adds the iterations used to *iters. */
 static double align_element_level(const align_args *A, int l, int b, int active, double *T, double *ab, double *S,
                                   double *rows, int64_t *iters)
 {
     const fe_align_params *P = &A->prm;
     eval_element(A, l, b, T, ab, 1, rows, S);
-    double cost = cost_of(S, ab, P->w_affine);
+    double cost = cost_of(S, ab, P);
     const int n_iter = A->levels[l].n_iter;
     if (!(active && S[45] > 0.0) || n_iter == 0)
         return cost;
     double lam = P->lm ? P->lambda0 : 0.0;
-    double Hm[64], g[8], delta[8], dT[16], T_new[16], ab_new[2], S_new[48];
-    system_of(S, ab, P->delta, P->w_affine, Hm, g);
+    double Hm[64], g[8], delta[8], dT[16], T_new[16], ab_new[2], S_new[NSUMS];
+    system_of(S, ab, P, Hm, g);
     for (int it = 0; it < n_iter; ++it) {
         damped_step(Hm, g, lam, delta);
         se3_exp(delta, dT);
@@ -1028,7 +1046,7 @@ static double align_element_level(const align_args *A, int l, int b, int active,
         ab_new[0] = ab[0] + delta[6];
         ab_new[1] = ab[1] + delta[7];
         eval_element(A, l, b, T_new, ab_new, 1, rows, S_new);
-        const double cost_n = cost_of(S_new, ab_new, P->w_affine);
+        const double cost_n = cost_of(S_new, ab_new, P);
         const int accept = cost_n <= cost && S_new[45] > 0.0 && isfinite(cost_n);
         const double rel_dec = (cost - cost_n) / (cost > 1e-30 ? cost : 1e-30);
         *iters += 1;
@@ -1053,18 +1071,33 @@ static double align_element_level(const align_args *A, int l, int b, int active,
         if (done)
             break;
         if (accept)
-            system_of(S, ab, P->delta, P->w_affine, Hm, g);
+            system_of(S, ab, P, Hm, g);
     }
     return cost;
 }
 
+/* The start of level l below the coarsest (solver._checked_start): the coarser levels' pose T, or where level l's
+   cost is lower at the pyramid's start pose T_in (with the a, b estimated so far), that pose. */
+static void checked_start(const align_args *A, int l, int b, double *T, const double *ab, const double *T_in,
+                          double *rows)
+{
+    if (!A->prm.check_levels)
+        return;
+    double S[NSUMS], S_in[NSUMS];
+    eval_element(A, l, b, T, ab, 0, rows, S);
+    eval_element(A, l, b, T_in, ab, 0, rows, S_in);
+    if (cost_of(S_in, ab, &A->prm) < cost_of(S, ab, &A->prm))
+        memcpy(T, T_in, 16 * sizeof(double));
+}
+
 /* track()'s alignment of element b: the C starts on the coarsest n_multi levels, the start of lowest cost there
-   (np.argmin: the first minimum, a NaN wins) on the finer levels; then the cost of the chosen start at level 0. */
+   (np.argmin: the first minimum, a NaN wins) on the finer levels, each level below the coarsest checked against
+   the start (checked_start); then the cost of the chosen start at level 0. */
 static void align_element(align_args *A, int b, double *rows)
 {
     const int B = A->B, C = A->C, L = A->L;
     const int n_multi = C > 1 ? A->prm.n_multi : 0;
-    double T[16], ab[2], S[48];
+    double T[16], ab[2], S[NSUMS];
     int64_t iters = 0;
     int sel = 0;
     if (n_multi > 0) {
@@ -1075,8 +1108,11 @@ static void align_element(align_args *A, int b, double *rows)
             memcpy(Tc, A->T0 + 16 * ((size_t)c * B + b), sizeof Tc);
             memcpy(abc, A->ab0 + 2 * ((size_t)c * B + b), sizeof abc);
             const int act = A->active[(size_t)c * B + b];
-            for (int k = 0; k < n_multi && k < L; ++k)
+            for (int k = 0; k < n_multi && k < L; ++k) {
+                if (k > 0)
+                    checked_start(A, L - 1 - k, b, Tc, abc, A->T0 + 16 * ((size_t)c * B + b), rows);
                 cost = align_element_level(A, L - 1 - k, b, act, Tc, abc, S, rows, &iters);
+            }
             if (!act)
                 cost = INFINITY;
             const int better = !have || (!isnan(best) && (isnan(cost) || cost < best));
@@ -1096,6 +1132,8 @@ static void align_element(align_args *A, int b, double *rows)
     double cost = INFINITY;
     int ran0 = 0;
     for (int l = L - 1 - n_multi; l >= 0; --l) {
+        if (l < L - 1)
+            checked_start(A, l, b, T, ab, A->T0 + 16 * ((size_t)sel * B + b), rows);
         cost = align_element_level(A, l, b, act, T, ab, S, rows, &iters);
         ran0 = l == 0;
     }
@@ -1106,13 +1144,13 @@ static void align_element(align_args *A, int b, double *rows)
         eval_element(A, 0, b, T, ab, 0, rows, S);
     (void)cost;
     double *st = A->stats + 4 * (size_t)b;
-    st[0] = cost_of(S, abf, A->prm.w_affine);
+    st[0] = cost_of(S, abf, &A->prm);
     st[1] = S[45];
     st[2] = S[47] / (S[45] > 1.0 ? S[45] : 1.0);
     const double *T0 = A->T0 + 16 * ((size_t)sel * B + b), *ab0 = A->ab0 + 2 * ((size_t)sel * B + b);
-    double S0[48];
+    double S0[NSUMS];
     eval_element(A, 0, b, T0, ab0, 0, rows, S0);
-    st[3] = cost_of(S0, ab0, A->prm.w_affine);
+    st[3] = cost_of(S0, ab0, &A->prm);
     memcpy(A->T_out + 16 * (size_t)b, T, sizeof T);
     memcpy(A->ab_out + 2 * (size_t)b, ab, sizeof ab);
     A->iters_out[b] = iters;
@@ -1125,7 +1163,7 @@ static void *align_thread(void *p)
     int Hmax = 1;
     for (int l = 0; l < A->L; ++l)
         Hmax = A->levels[l].H > Hmax ? A->levels[l].H : Hmax;
-    double *rows = (double *)malloc(sizeof(double) * 48 * (size_t)Hmax);
+    double *rows = (double *)malloc(sizeof(double) * NSUMS * (size_t)Hmax);
     if (!rows) {
         __atomic_store_n(&A->failed, 1, __ATOMIC_RELAXED);
         return NULL;

@@ -26,8 +26,9 @@ typedef struct {
 /* One evaluation of the alignment of B pairs at one pyramid level (frontend.photometric: warp_residuals,
    residual_sums, normal_equations, abs_error). X (B,3,H*W) keyframe points, I_kf, Wt (pixel weight W(p)), depth_ok
    (B,H,W), I_stack (B,3,H,W) [I_f, fx dI_f/du, fy dI_f/dv], cam (B,5), T (B,3,4) rows 0..2 of T_f_kf, ab (B,2) a, b;
-   active (B,) or NULL (all): an inactive element's row of out is 0. out (B,48): the upper triangle (row-major) of
-   sum_V W/max(|r|, delta) j j^T (45 entries), |V|, sum_V W huber(r), sum_V W |r|. */
+   active (B,) or NULL (all): an inactive element's row of out is 0. out (B,50): the upper triangle (row-major) of
+   sum_V W/max(|r|, delta) j j^T (45 entries), |V|, sum_V W huber(r), sum_V W |r|, |D| (pixels with depth_ok),
+   sum_{D\V} W (the weight of the pixels with depth that are not in V). */
 int fe_track_level(int B, int H, int W, const float *X, const float *I_kf, const float *Wt, const float *depth_ok,
                    const float *I_stack, const double *cam, const double *T, const double *ab,
                    const fe_track_params *params, const unsigned char *active, int nthreads, double *out);
@@ -41,6 +42,8 @@ typedef struct {
     double rel_cost_tol;  /* ... or when the cost's relative decrease is below rel_cost_tol */
     int n_multi;          /* the C starts are aligned on the coarsest n_multi levels (C > 1) */
     int lm;               /* 1: Levenberg-Marquardt, 0: Gauss-Newton */
+    int by_depth;         /* 1: the data term over |D| with the pixels outside V at huber(delta); 0: over |V| */
+    int check_levels;     /* 1: a level below the coarsest starts from the start's pose where that is cheaper there */
 } fe_align_params;
 
 /* One pyramid level of a batch as fe_align reads it (levels finest first). */

@@ -45,16 +45,17 @@ def track_level(X, I_kf, W, depth_ok, I_stack, cam: np.ndarray, T: np.ndarray, a
                 min_pixels_per_thread: int = 131072) -> np.ndarray:
     """One fused pass of the alignment at one level (fe_track_level): X (B,3,N), I_kf, W, depth_ok (B,H,W)
     float32 CPU tensors, I_stack (B,3,H,W) [I, fx ∂I/∂u, fy ∂I/∂v], cam (B,5) (fx, s, cx, fy, cy), T (B,4,4),
-    ab (B,2) float64 numpy -> (B,48) float64: the upper triangle of Σ_V W/max(|r|,δ) j jᵀ (45 entries, zero unless
-    want_normal), |V|, Σ_V W huber(r), Σ_V W |r|; rows of elements where ``active`` (B,) is False are 0 (not
-    computed). Used by the tests to check the row pass of fe_align against photometric.normal_equations."""
+    ab (B,2) float64 numpy -> (B,50) float64: the upper triangle of Σ_V W/max(|r|,δ) j jᵀ (45 entries, zero unless
+    want_normal), |V|, Σ_V W huber(r), Σ_V W |r|, |D| (pixels with depth_ok), Σ_{D∖V} W; rows of elements where
+    ``active`` (B,) is False are 0 (not computed). Used by the tests to check the row pass of fe_align
+    against photometric.normal_equations."""
     F, L = _api()
     B, H, Wd = I_kf.shape
     X, I_kf, W, depth_ok, I_stack = (_f32(t) for t in (X, I_kf, W, depth_ok, I_stack))
     cam = _f64(cam)
     T12 = np.ascontiguousarray(np.asarray(T, dtype=np.float64)[:, :3, :4].reshape(B, 12))
     ab = _f64(ab)
-    out = np.empty((B, 48), dtype=np.float64)
+    out = np.empty((B, 50), dtype=np.float64)
     act = None if active is None else np.ascontiguousarray(active, dtype=np.uint8)
     n_pix = B * H * Wd if act is None else int(act.sum()) * H * Wd
     prm = F.new("fe_track_params *", {"min_z": min_z, "delta": delta, "want_normal": bool(want_normal)})
@@ -68,11 +69,13 @@ def track_level(X, I_kf, W, depth_ok, I_stack, cam: np.ndarray, T: np.ndarray, a
 
 def align(levels, T0: np.ndarray, ab0: np.ndarray, active: np.ndarray, n_iter, n_multi: int, lm: bool,
           min_z: float, delta: float, w_affine: float, lambda0: float, step_tol: float, rel_cost_tol: float,
-          min_pixels_per_thread: int = 8192):
+          by_depth: bool = True, check_levels: bool = True, min_pixels_per_thread: int = 8192):
     """The whole coarse-to-fine alignment in one call (fe_align): ``levels`` finest first, each a tuple
     (X (B,3,N), I_kf, W, depth_ok (B,H,W), I_stack (B,3,H,W) float32 CPU tensors, cam (B,5) float64 numpy);
     T0 (C,B,4,4), ab0 (C,B,2) float64 and active (C,B) bool numpy: C starts per element (aligned on the coarsest
-    n_multi levels when C > 1, the cheapest going on); n_iter: maximum iterations per level, finest first.
+    n_multi levels when C > 1, the cheapest going on); n_iter: maximum iterations per level, finest first;
+    by_depth: eq. (5)'s data term normalised by |D| with the pixels that left V at huber(δ) (else by |V|);
+    check_levels: each level below the coarsest starts from the start's pose where that is cheaper there.
     -> (T (B,4,4), ab (B,2), stats (B,4): cost, |V|, Σ W|r|/|V| at level 0 and the chosen start's cost there,
     iterations (B,) int64, chosen start (B,) int64), numpy."""
     F, L_ = _api()
@@ -87,7 +90,8 @@ def align(levels, T0: np.ndarray, ab0: np.ndarray, active: np.ndarray, n_iter, n
     levels_c = F.new("fe_align_level[]", lv_c)
     prm = F.new("fe_align_params *", {"min_z": min_z, "delta": delta, "w_affine": w_affine, "lambda0": lambda0,
                                       "step_tol": step_tol, "rel_cost_tol": rel_cost_tol, "n_multi": int(n_multi),
-                                      "lm": bool(lm)})
+                                      "lm": bool(lm), "by_depth": bool(by_depth),
+                                      "check_levels": bool(check_levels)})
     T0c, ab0c = _f64(T0), _f64(ab0)
     act = np.ascontiguousarray(active, dtype=np.uint8)
     T, ab, stats = np.empty((B, 4, 4)), np.empty((B, 2)), np.empty((B, 4))

@@ -17,13 +17,14 @@ import torch
 from frontend_eval import geometry as G
 from frontend_eval import native
 from frontend_eval.frontend.backend import Backend, select_backend
-from frontend_eval.frontend.params import Solver
+from frontend_eval.frontend.params import Normalisation, Solver
 from frontend_eval.frontend.photometric import (
     affine_regulariser,
     huber_loss,
     huber_weight,
     jacobian,
     normal_equations,
+    normaliser,
     photometric_objective,
     residual_sums,
     warp_residuals,
@@ -278,13 +279,20 @@ def test_levenberg_marquardt_converges(clean_pair):
 
 
 def test_photometric_cost_minimal_at_truth(clean_pair):
+    """Over |V| the noise-free pair's cost at the truth is a fraction of the cost 5 cm off; over |D| both carry the
+    same charge of the pixels that leave the view (huber(δ) each), so only the order is asserted there."""
     I_kf, I_f, mu, _, _ = clean_pair
     args = (*_batch(I_f, I_kf, mu), K_KITTI[None].float())
     ab = torch.tensor([[A_TRUE, B_TRUE]])
     T_true = torch.linalg.inv(T_KF_F_TRUE)[None].float()
-    c_true, n, _ = photometric_cost(*args, T_true, ab)
-    c_off, _, _ = photometric_cost(*args, pose(0.05)[None].float() @ T_true, ab)
+    T_off = pose(0.05)[None].float() @ T_true
+    valid = TrackingParams(normalisation="valid")
+    c_true, n, _ = photometric_cost(*args, T_true, ab, params=valid)
+    c_off, _, _ = photometric_cost(*args, T_off, ab, params=valid)
     assert float(c_true[0]) < 0.2 * float(c_off[0]) and int(n[0]) > 0
+    c_true_d, _, _ = photometric_cost(*args, T_true, ab)
+    c_off_d, _, _ = photometric_cost(*args, T_off, ab)
+    assert float(c_true_d[0]) < float(c_off_d[0])
 
 
 def test_constant_motion_guess():
@@ -404,10 +412,32 @@ def test_cost_of_eq5_on_a_2x2_image_by_hand():
     # the same through the named pieces, and |V| = 0 gives an infinite cost
     ab_np = ab.numpy()
     assert affine_regulariser(ab_np, 0.01)[0] == pytest.approx(0.000125, rel=1e-12)
-    assert np.isinf(photometric_objective(np.array([[0.0, 0.0]]), ab_np, 0.01)[0])
+    assert np.isinf(photometric_objective(np.array([[0.0, 0.0, 4.0, 1.0]]), ab_np, 0.01, 0.1)[0])
 
 
-def test_normal_equations_are_the_irls_system_of_eq5(clean_pair):
+@pytest.mark.parametrize("normalisation", ["depth", "valid"])
+def test_cost_of_eq5_with_pixels_leaving_the_view_by_hand(normalisation):
+    """The 2x2 image moved by t_x = 0.25 at depth 1 (fx = 2): the left column lands on u = 0.5 (I_f sampled half
+    way along its rows: 0.25, 0.865), the right column on u = 1.5, outside. r = (0.08, 0.255), Huber (δ = 0.1)
+    (0.0032, 0.0205), W = (1, 0.25) on V. 'valid': (0.0032 + 0.25·0.0205) / |V| = 2; 'depth': the two pixels that
+    left (W = 0.5, 1) are charged δ²/2 each and the sum is over |D| = 4; plus w[(a−1)² + b²] = 0.000125."""
+    I_kf = torch.tensor([[[0.2, 0.4], [0.6, 0.8]]], dtype=torch.float64)
+    I_f = torch.tensor([[[0.2, 0.3], [0.9, 0.83]]], dtype=torch.float64)
+    Wt = torch.tensor([[[1.0, 0.5], [0.25, 1.0]]], dtype=torch.float64)
+    K = torch.tensor([[[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    T, ab = torch.eye(4, dtype=torch.float64)[None], torch.tensor([[1.1, -0.05]], dtype=torch.float64)
+    T[0, 0, 3] = 0.25
+    params = TrackingParams(huber_delta=0.1, w_affine=0.01, normalisation=normalisation)
+    cost, n, err = photometric_cost(I_f, I_kf, torch.ones_like(I_kf), K, T, ab, Wt, params)
+    data_v = 0.0032 + 0.25 * 0.0205
+    expected = (data_v + 0.5 * 0.1**2 * (0.5 + 1.0)) / 4 if normalisation == "depth" else data_v / 2
+    assert int(n[0]) == 2
+    assert float(cost[0]) == pytest.approx(expected + 0.000125, rel=1e-9)
+    assert float(err[0]) == pytest.approx((0.08 + 0.25 * 0.255) / 2, rel=1e-9)
+
+
+@pytest.mark.parametrize("normalisation", ["depth", "valid"])
+def test_normal_equations_are_the_irls_system_of_eq5(clean_pair, normalisation):
     """g is the gradient of eq. (5) (central differences of the cost over (v, ω, a, b)), and H = JᵀΩJ/|V| + 2w E_ab
     with J from central differences of the residual and Ω = W min(1, δ/|r|) (float64, I_f a linear ramp so that
     bilinear sampling and its gradient image are exact; pixels landing near the border get W = 0)."""
@@ -424,14 +454,14 @@ def test_normal_equations_are_the_irls_system_of_eq5(clean_pair):
     Wt = torch.where(inner, 0.2 + 0.8 * torch.rand(H, W, generator=g_, dtype=torch.float64), torch.zeros_like(mu))
     lv = build_levels(I_f[None], I_kf[None], mu[None], K_KITTI[None], Wt[None], 1)[0]
     w = warp_residuals(lv, T, ab, 1e-3)
-    sums = residual_sums(w, lv.W, delta)
-    Hm, g = normal_equations(lv, w, sums[:, 0], ab.numpy(), delta, w_aff)
+    sums = residual_sums(w, lv, delta)
+    Hm, g = normal_equations(lv, w, normaliser(sums, Normalisation(normalisation)), ab.numpy(), delta, w_aff)
 
     def cost(d):
         T_d, ab_d = G.se3_exp(d[None, :6]) @ T, ab + d[None, 6:]
-        s = residual_sums(warp_residuals(lv, T_d, ab_d, 1e-3), lv.W, delta)
+        s = residual_sums(warp_residuals(lv, T_d, ab_d, 1e-3), lv, delta)
         assert s[0, 0] == sums[0, 0]  # the same V
-        return photometric_objective(s, ab_d.numpy(), w_aff)[0]
+        return photometric_objective(s, ab_d.numpy(), w_aff, delta, Normalisation(normalisation))[0]
 
     eps = 1e-6
     g_num, J_num = np.zeros(8), []
@@ -446,7 +476,8 @@ def test_normal_equations_are_the_irls_system_of_eq5(clean_pair):
     J_num = np.stack(J_num, 1)  # (N, 8)
     r = w.r.reshape(-1).numpy()
     omega = (lv.W * w.valid).reshape(-1).numpy() * np.minimum(1.0, delta / np.maximum(np.abs(r), 1e-300))
-    H_ref = (J_num * omega[:, None]).T @ J_num / sums[0, 0] + np.diag([0.0] * 6 + [2 * w_aff] * 2)
+    n = sums[0, 2] if normalisation == "depth" else sums[0, 0]  # |D| or |V|
+    H_ref = (J_num * omega[:, None]).T @ J_num / n + np.diag([0.0] * 6 + [2 * w_aff] * 2)
     assert 0.05 < (np.abs(r) > delta).mean() < 0.95  # both branches of the Huber norm occur
     np.testing.assert_allclose(Hm[0], H_ref, rtol=1e-5, atol=1e-6 * np.abs(H_ref).max())
 

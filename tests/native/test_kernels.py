@@ -107,7 +107,7 @@ def test_track_level_matches_torch(pair, level):
         lv = PY.build_levels(I_f, I_kf, mu, K, Wm, 4)[level]
     T_np, ab = _perturbed(T), np.array([[1.05, 0.02], [0.97, -0.01]])
     wp = PH.warp_residuals(lv, torch.from_numpy(T_np).float(), torch.from_numpy(ab).float(), params.min_z)
-    sums = PH.residual_sums(wp, lv.W, delta)
+    sums = PH.residual_sums(wp, lv, delta)
     H_ref, g_ref = PH.normal_equations(lv, wp, sums[:, 0], ab, delta, w)
     abs_ref = PH.abs_error(wp, lv.W).double().numpy()
 
@@ -118,6 +118,9 @@ def test_track_level_matches_torch(pair, level):
     np.testing.assert_array_equal(n_valid, sums[:, 0])  # the same pixels are in V
     np.testing.assert_allclose(out[:, 46], sums[:, 1], rtol=2e-5)
     np.testing.assert_allclose(out[:, 47] / n_valid, abs_ref, rtol=2e-5)
+    np.testing.assert_array_equal(out[:, 48], sums[:, 2])  # |D|
+    assert (out[:, 48] > n_valid).all()  # some pixels left the view
+    np.testing.assert_allclose(out[:, 49], sums[:, 3], rtol=2e-5)  # Σ_{D∖V} W
     A = native.symmetric_9x9(out[:, :45]) * (delta / n_valid)[:, None, None]  # Ω = W δ / max(|r|, δ)
     H_n, g_n = A[:, :8, :8], A[:, :8, 8]
     H_n[:, 6, 6] += 2 * w
