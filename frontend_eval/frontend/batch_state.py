@@ -41,6 +41,8 @@ class BatchState:
     valid_ratio: Tensor  # (B,L) |V| ratio of the frame's tracking (1 for the first frame)
     photometric_error: Tensor  # (B,L) mean weighted |residual| after tracking, intensity [0,1]
     iterations: Tensor  # (B,L) int64 Gauss-Newton/LM iterations
+    translation_condition: Tensor  # (B,L) float64 health.translation_condition of the frame's tracking (1 for the
+    #                                first frame)
     a: Tensor  # (B,L) affine gain against the keyframe
     b: Tensor  # (B,L) affine offset against the keyframe
     failed: Tensor  # (B,L) bool: tracking failed
@@ -65,7 +67,8 @@ class BatchState:
             frames_since_kf=torch.zeros(B, dtype=torch.int64),
             ab=torch.tensor([1.0, 0.0], dtype=torch.float32, device=dev).repeat(B, 1),
             T_w_c=T_w_c, is_keyframe=is_keyframe, valid_ratio=torch.ones(B, L), photometric_error=torch.zeros(B, L),
-            iterations=torch.zeros(B, L, dtype=torch.int64), a=torch.ones(B, L), b=torch.zeros(B, L),
+            iterations=torch.zeros(B, L, dtype=torch.int64),
+            translation_condition=torch.ones(B, L, dtype=torch.float64), a=torch.ones(B, L), b=torch.zeros(B, L),
             failed=torch.zeros(B, L, dtype=torch.bool), reasons=[[""] * L for _ in range(B)],
             invalid_prediction_pixels=list(invalid_prediction_pixels), keyframes=[[] for _ in range(B)],
         )

@@ -16,6 +16,7 @@ from ..errors import DataError
 from ..predictors.base import Prediction, Predictor
 from .backend import Backend
 from .batch_state import BatchState
+from .health import converged_share, posterior_shift
 from .keyframe_prior import DepthState, keyframe_prior
 from .params import FrontendParams, KeyframeParams
 from .semantic_fusion import class_labels, propagate_and_fuse
@@ -39,6 +40,8 @@ class KeyframeMap:
     inlier_prob: np.ndarray | None = None  # (H,W) alpha/(alpha+beta)
     prior_inlier_prob: np.ndarray | None = None  # (H,W) the prior mask alpha0/(alpha0+beta0)
     prior_mu: np.ndarray | None = None  # (H,W) the predicted inverse depth
+    posterior_shift: float = float("nan")  # health.posterior_shift: median |mu - mu0| / sigma0 at the end, sigma0
+    converged_share: float = float("nan")  # health.converged_share: share of pixels with sigma <= sigma0 / 2
 
 
 def keyframe_due(frames_since_kf: Tensor, valid_ratio: Tensor, tracking_failed: Tensor,
@@ -124,6 +127,8 @@ def close_keyframes(st: BatchState, sel: Tensor, keep_maps: bool, on_keyframe, b
     keep_maps: keep its final μ, σ², inlier probability and prior in the map. on_keyframe(b, KeyframeMap): called
     with the maps filled; with it and without keep_maps, the maps are handed over instead of kept."""
     with_maps = keep_maps or on_keyframe is not None
+    shift = posterior_shift(st.depth.mu, st.prior_mu, st.prior.sigma2).cpu().numpy()
+    share = converged_share(st.depth.sigma2, st.prior_mu, st.prior.sigma2).cpu().numpy()
     for b in map(int, torch.nonzero(sel).flatten()):
         kfm = KeyframeMap(
             frame=st.kf_frame[b],
@@ -131,6 +136,8 @@ def close_keyframes(st: BatchState, sel: Tensor, keep_maps: bool, on_keyframe, b
             T_c0_kf=st.T_w_kf[b].cpu().numpy().copy(),
             raw_labels=None if st.probs_raw is None else class_labels(st.probs_raw[b], backend),
             fused_labels=None if st.probs_fused is None else class_labels(st.probs_fused[b], backend),
+            posterior_shift=float(shift[b]),
+            converged_share=float(share[b]),
         )
         if with_maps:
             kfm.mu = st.depth.mu[b].cpu().numpy().copy()

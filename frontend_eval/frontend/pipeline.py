@@ -63,6 +63,7 @@ class SnippetResult:
     valid_ratio: np.ndarray  # (L,) |V| ratio of the frame's tracking (1 for the first frame)
     photometric_error: np.ndarray  # (L,) mean weighted |residual| after tracking, intensity [0,1]
     iterations: np.ndarray  # (L,) Gauss-Newton/LM iterations
+    translation_condition: np.ndarray  # (L,) health.translation_condition of the frame's tracking (1 for frame 0)
     a: np.ndarray  # (L,) affine gain against the keyframe
     b: np.ndarray  # (L,) affine offset against the keyframe
     frame_failed: np.ndarray  # (L,) bool
@@ -145,6 +146,7 @@ def track_frame(st: BatchState, i: int, I_f: Tensor, setting: Setting, params: F
     st.valid_ratio[:, i] = res.valid_ratio.cpu()
     st.photometric_error[:, i] = res.photometric_error.cpu()
     st.iterations[:, i] = res.iterations.cpu()
+    st.translation_condition[:, i] = res.translation_condition.cpu()
     st.a[:, i], st.b[:, i] = st.ab[:, 0].cpu(), st.ab[:, 1].cpu()
     st.failed[:, i] = ~ok
     for b, reason in enumerate(res.reasons):
@@ -268,6 +270,7 @@ def _results(st: BatchState, setting: Setting, backend: Backend, clock: StageClo
             valid_ratio=st.valid_ratio[b].numpy(),
             photometric_error=st.photometric_error[b].numpy(),
             iterations=st.iterations[b].numpy(),
+            translation_condition=st.translation_condition[b].numpy(),
             a=st.a[b].numpy(),
             b=st.b[b].numpy(),
             frame_failed=st.failed[b].numpy(),

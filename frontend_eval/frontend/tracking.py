@@ -35,8 +35,10 @@ from frontend_eval import geometry as G
 from frontend_eval import native
 
 from .backend import Backend, select_backend
+from .health import translation_condition
 from .params import Normalisation, Solver, TrackingParams, check_iterations
-from .photometric import abs_error, photometric_objective, residual_sums, warp_residuals
+from .photometric import (abs_error, normal_equations, normaliser, photometric_objective, residual_sums,
+                          warp_residuals)
 from .pyramid import Level, build_levels, median_depth, pyramid_cameras
 from .solver import align_pyramid
 
@@ -56,6 +58,8 @@ class TrackingResult:
     photometric_error: Tensor  # (B,) Σ_V W |r| / |V| at level 0, intensity units
     cost: Tensor  # (B,) final objective of eq. (5) at level 0 (Huber data term + regulariser)
     iterations: Tensor  # (B,) Gauss-Newton/LM iterations used, all levels (int64)
+    translation_condition: Tensor  # (B,) float64 condition number of the translation part of the Gauss-Newton
+    #                                system at the estimate, level 0 (health.translation_condition)
     failed: Tensor  # (B,) bool
     reasons: list = field(default_factory=list)  # B strings, '' where not failed
 
@@ -179,6 +183,7 @@ class _Aligned(NamedTuple):
     median_depth: np.ndarray  # median keyframe depth 1/μ over them (NaN where none)
     frame_std: np.ndarray  # intensity std of the current frame
     iterations: np.ndarray  # int64, all levels (and all starts)
+    H: np.ndarray  # (B,8,8) the Gauss-Newton system of eq. (5) at T, ab at level 0
 
 
 def _starts(starts: np.ndarray, ab0: np.ndarray, n_depth: np.ndarray):
@@ -206,10 +211,27 @@ def _track_native(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params
         params.w_affine, params.lm_lambda0, params.step_tol, params.rel_cost_tol,
         by_depth=params.normalisation == Normalisation.DEPTH, check_levels=params.check_coarse_levels)
     idx = np.arange(B)
+    H0 = _native_system(levels[0], T, ab, params)
     return _Aligned(T=T.astype(np.float32).astype(np.float64), ab=ab.astype(np.float32).astype(np.float64),
                     T0=starts_np[sel, idx], init_finite=init_finite[sel, idx], cost=lvl0[:, 0], cost_init=lvl0[:, 3],
                     n_valid=np.rint(lvl0[:, 1]).astype(np.int64), abs_err=lvl0[:, 2], n_depth=n_depth,
-                    median_depth=stats[:, 1], frame_std=stats[:, 2], iterations=iters)
+                    median_depth=stats[:, 1], frame_std=stats[:, 2], iterations=iters, H=H0)
+
+
+def _native_system(lv, T: np.ndarray, ab: np.ndarray, params: TrackingParams) -> np.ndarray:
+    """The Gauss-Newton system H of eq. (5) at T (B,4,4), ab (B,2) on a native level (fe_track_level; the system of
+    photometric.normal_equations) -> (B,8,8); NaN where T or ab is not finite."""
+    finite = np.isfinite(T).all((-1, -2)) & np.isfinite(ab).all(-1)
+    T_ok = np.where(finite[:, None, None], T, np.eye(4))
+    ab_ok = np.where(finite[:, None], ab, np.array([1.0, 0.0]))
+    out = native.track_level(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam, T_ok, ab_ok, params.min_z,
+                             params.huber_delta, True)
+    n = out[:, 48] if params.normalisation == Normalisation.DEPTH else out[:, 45]
+    H = native.symmetric_9x9(out[:, :45])[:, :8, :8] * (params.huber_delta / np.maximum(n, 1.0))[:, None, None]
+    H[:, 6, 6] += 2.0 * params.w_affine
+    H[:, 7, 7] += 2.0 * params.w_affine
+    H[~finite] = np.nan
+    return H
 
 
 def _track_torch(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params: TrackingParams,
@@ -232,12 +254,15 @@ def _track_torch(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params:
     cost_init, _, _ = _level_objective(levels[0], _tensor(T0s, dev, dt), _tensor(ab0s, dev, dt), params)
     T32, ab32 = _tensor(T, dev, dt), _tensor(ab, dev, dt)
     cost, n_valid, abs_err = _level_objective(levels[0], T32, ab32, params)
+    w0 = warp_residuals(levels[0], T32, ab32, params.min_z)
+    H0, _ = normal_equations(levels[0], w0, normaliser(residual_sums(w0, levels[0], params.huber_delta),
+                                                       params.normalisation), ab, params.huber_delta, params.w_affine)
     frame_std = I_f.reshape(B, -1).std(dim=1)
     median = median_depth(mu, depth_ok0)
     return _Aligned(T=_f64(T32), ab=_f64(ab32), T0=T0, init_finite=init0, cost=_f64(cost), cost_init=_f64(cost_init),
                     n_valid=n_valid.cpu().numpy().astype(np.int64), abs_err=_f64(abs_err), n_depth=n_depth,
                     median_depth=_f64(median), frame_std=_f64(frame_std),
-                    iterations=iters)
+                    iterations=iters, H=H0)
 
 
 def _tensor(x: np.ndarray, dev, dt) -> Tensor:
@@ -292,6 +317,7 @@ def _result(out: _Aligned, params: TrackingParams, dev) -> TrackingResult:
         photometric_error=as_t(out.abs_err),
         cost=as_t(out.cost),
         iterations=as_t(out.iterations, torch.int64),
+        translation_condition=as_t(translation_condition(out.H), torch.float64),
         failed=as_t(failed, torch.bool),
         reasons=reasons,
     )

@@ -47,8 +47,8 @@ def track_level(X, I_kf, W, depth_ok, I_stack, cam: np.ndarray, T: np.ndarray, a
     float32 CPU tensors, I_stack (B,3,H,W) [I, fx ∂I/∂u, fy ∂I/∂v], cam (B,5) (fx, s, cx, fy, cy), T (B,4,4),
     ab (B,2) float64 numpy -> (B,50) float64: the upper triangle of Σ_V W/max(|r|,δ) j jᵀ (45 entries, zero unless
     want_normal), |V|, Σ_V W huber(r), Σ_V W |r|, |D| (pixels with depth_ok), Σ_{D∖V} W; rows of elements where
-    ``active`` (B,) is False are 0 (not computed). Used by the tests to check the row pass of fe_align
-    against photometric.normal_equations."""
+    ``active`` (B,) is False are 0 (not computed). Gives tracking the Gauss-Newton system at its estimate (the
+    health signal), and the tests the row pass of fe_align to check against photometric.normal_equations."""
     F, L = _api()
     B, H, Wd = I_kf.shape
     X, I_kf, W, depth_ok, I_stack = (_f32(t) for t in (X, I_kf, W, depth_ok, I_stack))
@@ -232,8 +232,7 @@ _TRIU = np.triu_indices(9)
 
 
 def symmetric_9x9(upper: np.ndarray) -> np.ndarray:
-    """(B,45) upper triangle (row-major, as the kernels write it) -> (B,9,9) symmetric. Used by the tests to check
-    the row pass of fe_align against photometric.normal_equations (track_level's output)."""
+    """(B,45) upper triangle (row-major, as the kernels write it: track_level's output) -> (B,9,9) symmetric."""
     B = upper.shape[0]
     A = np.zeros((B, 9, 9))
     A[:, _TRIU[0], _TRIU[1]] = upper

@@ -143,7 +143,21 @@ def _gt_labels(seq: CachedFrames, indices) -> dict[int, np.ndarray]:
 
 
 _NAN_METRICS = dict.fromkeys(("zhou_ate", "zhou_ate_rmse", "sim3_ate", "valid_ratio", "miou_raw", "miou_fused",
-                              "t_rel", "r_rel"), float("nan"))
+                              "t_rel", "r_rel", "photometric_error", "translation_condition", "posterior_shift",
+                              "converged_share"), float("nan"))
+
+
+def health_values(res) -> dict:
+    """The snippet's health columns (frontend.health) from a SnippetResult: the worst tracked frame's photometric
+    error and translation condition number, the keyframes' mean posterior shift and converged share."""
+    tracked = slice(1, None)
+    kfs = res.keyframes
+    return {
+        "photometric_error": float(np.max(res.photometric_error[tracked])) if len(res.indices) > 1 else 0.0,
+        "translation_condition": float(np.max(res.translation_condition[tracked])) if len(res.indices) > 1 else 1.0,
+        "posterior_shift": float(np.mean([k.posterior_shift for k in kfs])) if kfs else float("nan"),
+        "converged_share": float(np.mean([k.converged_share for k in kfs])) if kfs else float("nan"),
+    }
 
 
 def _row(unit: Unit, start: int, **values) -> dict:
@@ -194,7 +208,7 @@ def _run_frontend(ctx: Context, unit: Unit, want_figure: bool) -> UnitResult:
                    valid_ratio=float(np.mean(res.valid_ratio[1:])) if len(w) > 1 else 1.0,
                    keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=res.failure_reason,
                    seconds=seconds, miou_raw=miou_of(cms[0] if cms else None),
-                   miou_fused=miou_of(cms[1] if cms else None))
+                   miou_fused=miou_of(cms[1] if cms else None), **health_values(res))
         rows.append(row)
         if cms:
             base = {k: row[k] for k in ("protocol", "sequence", "start", "method", "setting")}
@@ -245,5 +259,5 @@ def _run_sequence(ctx: Context, unit: Unit) -> UnitResult:
         t_rel, r_rel = float(rel.t_rel), float(rel.r_rel)
     row = _row(unit, int(w[0]), sim3_ate=err["sim3_ate"], valid_ratio=float(np.mean(res.valid_ratio[1:])),
                keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=res.failure_reason,
-               seconds=float(out.summary["seconds"]), t_rel=t_rel, r_rel=r_rel)
+               seconds=float(out.summary["seconds"]), t_rel=t_rel, r_rel=r_rel, **health_values(res))
     return UnitResult(unit, [row], [], {int(w[0]): (seq.timestamps[w], res.T_c0_c, gt_rel)})

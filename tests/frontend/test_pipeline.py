@@ -396,7 +396,8 @@ def _failed_tracking(calls):
         return TrackingResult(T_f_kf=torch.full((B, 4, 4), float("nan")), a=nan, b=nan, valid_ratio=torch.zeros(B),
                               n_valid=torch.zeros(B, dtype=torch.int64), photometric_error=torch.zeros(B),
                               cost=torch.full((B,), float("inf")), iterations=torch.zeros(B, dtype=torch.int64),
-                              failed=torch.ones(B, dtype=torch.bool), reasons=["stub"] * B)
+                              translation_condition=nan.double(), failed=torch.ones(B, dtype=torch.bool),
+                              reasons=["stub"] * B)
     return stub
 
 

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,6 +37,13 @@ class Noisy:
 
     def __call__(self, hit: Hit, fa: np.ndarray, fb: np.ndarray, tex: TextureBank) -> np.ndarray:
         return self.at(hit.ta, hit.tb, fa, fb, tex)
+
+
+def flattened(mat: Noisy, share: float) -> Noisy:
+    """``mat`` with the share ``share`` of its texture contrast (fine, coarse and hue variation) removed: 1 leaves
+    the base colour alone."""
+    keep = 1.0 - float(share)
+    return replace(mat, c_fine=mat.c_fine * keep, c_coarse=mat.c_coarse * keep, hue=mat.hue * keep)
 
 
 def rect(ta, tb, fa, fb, a0, a1, b0, b1) -> np.ndarray:
@@ -168,17 +175,18 @@ class Planks:
     wood: Noisy
     board: float = 0.16
     board_len: float = 1.8
+    relief: float = 1.0  # scales the per-board tone and the seams (0: an even surface)
 
     def __call__(self, hit: Hit, fa, fb, tex) -> np.ndarray:
         ta, tb = hit.ta, hit.tb
         col = self.wood(hit, fa, fb, tex)
         idx = np.floor(tb / self.board)
         tone = tex.noise.sample(idx * 37.0, idx * 11.0, np.zeros_like(idx))[:, 1]
-        col = col * (1.0 + 0.12 * tone[:, None])
+        col = col * (1.0 + (0.12 * self.relief) * tone[:, None])
         seam = pulse_train(tb, fb, self.board, 0.0, 0.008)
         shift = np.mod(idx * 0.61, 1.0) * self.board_len
         seam = np.maximum(seam, pulse_train(ta + shift, fa, self.board_len, 0.0, 0.008))
-        return col * (1.0 - 0.45 * seam[:, None])
+        return col * (1.0 - (0.45 * self.relief) * seam[:, None])
 
 
 @dataclass

@@ -4,6 +4,12 @@ a cabinet, a bookshelf, pictures, a door and a window, seen by a hand-held camer
 Render world: y down, floor y = 0, ceiling y = -height, room x in [0, W], z in [0, D]. Walls are slabs just
 outside the room, so every ray hits something (no background). The camera stays in a central box that keeps at
 least ~0.4 m from all furniture; it moves 1-3 cm a frame with slow yaw sweeps and high-frequency jitter.
+
+Harder variants (``hardness.Hardness``): ``rotation`` replaces the camera's orientation by a fast hand-held one
+(``hardness.HandHeldRotation``: median ``rotation`` degrees a frame, yaw sweeping +-100 degrees, pitch 1-24 degrees
+down, some roll) and runs the same wandering of the centre faster (time scaled by 1 + rotation / 4: 2-9 cm a frame at
+8 degrees), still inside the same central box; ``low_texture`` removes that share of texture contrast from walls,
+floor and ceiling.
 """
 
 from __future__ import annotations
@@ -12,7 +18,8 @@ import numpy as np
 
 from ...labels import NYU40_ID as N
 from .camera import SmoothSignal, stream
-from .materials import Books, Noisy, Panels, Picture, Planks, WindowPane
+from .hardness import ROOM_SWEEPS, HandHeldRotation
+from .materials import Books, Noisy, Panels, Picture, Planks, WindowPane, flattened
 from .primitives import Box, Primitive, rot_x, rot_y, rot_z
 
 WALL_T = 0.2
@@ -28,10 +35,11 @@ class RoomScene:
 
     name = "room"
 
-    def __init__(self, seed: int, frames: int):
+    def __init__(self, seed: int, frames: int, rotation: float = 0.0, low_texture: float = 0.0):
         rng = stream(seed, "room-layout")
         self.W, self.D, self.H = _uniform(rng, 5.6, 6.4), _uniform(rng, 4.8, 5.4), _uniform(rng, 2.7, 3.1)
         self.prims: list[Primitive] = []
+        self.low_texture = float(low_texture)
         self._shell(rng)
         self._furniture(rng)
         crng = stream(seed, "room-camera")
@@ -42,6 +50,11 @@ class RoomScene:
         self.pitch = SmoothSignal(crng, (80.0, 250.0), 3)
         self.roll = SmoothSignal(crng, (60.0, 200.0), 3)
         self.ang_j = [SmoothSignal(crng, (2.5, 7.0), 5) for _ in range(3)]
+        self.turn = None
+        self.pace = 1.0  # time scale of the centre's wandering
+        if rotation > 0:
+            self.turn = HandHeldRotation(seed, rotation, lambda i: np.eye(3), ROOM_SWEEPS, self.yaw0)
+            self.pace = 1.0 + rotation / 4.0
 
     # -- geometry ------------------------------------------------------------------------------------------
     def _shell(self, rng) -> None:
@@ -52,6 +65,10 @@ class RoomScene:
         floor = Planks(Noisy((0.52, 0.36, 0.22), fine=(0.02, 0.003), coarse=0.25, c_fine=0.25, c_coarse=0.12,
                              hue=0.04), board=_uniform(rng, 0.12, 0.2))
         ceiling = Noisy((0.88, 0.88, 0.86), fine=0.004, coarse=0.1, c_fine=0.08, c_coarse=0.08, hue=0.01)
+        if self.low_texture > 0:
+            f = self.low_texture
+            paint, ceiling = flattened(paint, f), flattened(ceiling, f)
+            floor = Planks(flattened(floor.wood, f), board=floor.board, relief=1.0 - f)
         self.prims += [
             Box((W / 2, t / 2, D / 2), (W / 2 + t, t / 2, D / 2 + t), material=floor, label=N["floor"]),
             Box((W / 2, -H - t / 2, D / 2), (W / 2 + t, t / 2, D / 2 + t), material=ceiling, label=N["ceiling"]),
@@ -152,14 +169,17 @@ class RoomScene:
         """(R_wc, centre) of frame i: smooth wandering in the free middle of the room plus hand-held jitter."""
         amp = np.array([0.65, 0.18, 0.35])
         centre = np.array([self.W / 2, -1.45, self.D / 2])
-        c = (centre + amp * np.array([float(p(i)) for p in self.pos])
+        t = i if self.turn is None else self.pace * i
+        c = (centre + amp * np.array([float(p(t)) for p in self.pos])
              + 0.003 * np.array([float(p(i)) for p in self.pos_j]))
+        if self.turn is not None:
+            return self.turn(i), c
         jit = np.radians(0.35) * np.array([float(j(i)) for j in self.ang_j])
         yaw = self.yaw0 + 2.4 * float(self.yaw(i)) + jit[0]
         pitch = -0.22 + 0.15 * float(self.pitch(i)) + jit[1]
         roll = 0.05 * float(self.roll(i)) + jit[2]
         return rot_y(yaw) @ rot_x(pitch) @ rot_z(roll), c
 
-    def primitives(self, i: int) -> list[Primitive]:
-        """The (static) primitives to render at frame i."""
+    def primitives(self, i: int, dt: float = 0.0) -> list[Primitive]:
+        """The (static) primitives to render at frame i (and at any time dt frames after it)."""
         return self.prims

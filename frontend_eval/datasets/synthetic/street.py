@@ -12,6 +12,14 @@ Moving cars: an overtaking stream in the inner lane, two oncoming streams (each 
 cars in a lane never collide) and a lead car 11-33 m ahead in the camera's lane; ``traffic=False`` leaves them all
 out (their random streams are still drawn, so road, scenery and camera path are those of the street with traffic).
 Render world: y down, ground plane y = 0, camera 1.65 m above it.
+
+Harder variants (``hardness.Hardness``): ``rotation`` turns the camera about its own axes on top of the car's
+orientation (``hardness.HandHeldRotation`` with yaw sweeps of +-29 degrees), the centre's path unchanged;
+``lead_car`` replaces the lead car by ``LeadVan``, a high-roof van that keeps 8-10 m (to its centre) ahead of
+the camera at the camera's lateral offset, so it stays nearly still in the image; ``low_texture`` removes that share
+of texture contrast from asphalt, curb, pavers, grass and the facades' plaster (lane markings, windows and floor
+bands stay). The camera path is laid out one frame past the last, so the pose after the last frame exists (the
+shutter of motion blur ends there).
 """
 
 from __future__ import annotations
@@ -22,7 +30,8 @@ import numpy as np
 
 from ...labels import CITYSCAPES_ID as C
 from .camera import SmoothSignal, stream
-from .materials import CarBody, CarCabin, Facade, Noisy, Sign
+from .hardness import STREET_SWEEPS, HandHeldRotation
+from .materials import CarBody, CarCabin, Facade, Noisy, Sign, flattened
 from .primitives import (
     Box,
     Cylinder,
@@ -104,9 +113,10 @@ class RoadPath:
 class StreetGround(GroundPlane):
     """The ground: asphalt with lane markings, curb, paved sidewalk and grass, chosen by the lateral offset l."""
 
-    def __init__(self, path: RoadPath, s_guess: float):
+    def __init__(self, path: RoadPath, s_guess: float, low_texture: float = 0.0):
         super().__init__(0.0, material=self._shade, label=C["road"])
         self.path, self.s_guess = path, s_guess
+        self.grout = 0.35
         self.asphalt = Noisy((0.31, 0.31, 0.32), fine=0.008, coarse=0.25, c_fine=0.3, c_coarse=0.2, hue=0.015)
         self.paint = Noisy((0.86, 0.86, 0.83), fine=0.01, coarse=0.3, c_fine=0.05, c_coarse=0.06, hue=0.0)
         self.curb = Noisy((0.66, 0.65, 0.62), fine=0.01, coarse=0.2, c_fine=0.08, c_coarse=0.05)
@@ -114,6 +124,10 @@ class StreetGround(GroundPlane):
                             offset=(0.3, 0.6))
         self.grass = Noisy((0.27, 0.36, 0.15), fine=0.012, coarse=0.4, c_fine=0.4, c_coarse=0.25, hue=0.05,
                            offset=(0.6, 0.1))
+        if low_texture > 0:
+            self.asphalt, self.curb, self.pavers, self.grass = (
+                flattened(m, low_texture) for m in (self.asphalt, self.curb, self.pavers, self.grass))
+            self.grout = 0.35 * (1.0 - low_texture)
 
     def surface(self, p: np.ndarray) -> Hit:
         hit = super().surface(p)
@@ -158,7 +172,7 @@ class StreetGround(GroundPlane):
             elif mat is self.pavers:
                 grout = np.maximum(pulse_train(s[idx], fb[idx], 0.4, 0.0, 0.02),
                                    pulse_train(al[idx], fa[idx], 0.4, 0.0, 0.02))
-                c = c * (1.0 - 0.35 * grout[:, None])
+                c = c * (1.0 - self.grout * grout[:, None])
             col[idx] += c * w[idx, None]
         return col
 
@@ -210,7 +224,7 @@ class Chunk:
     prims: list[Primitive]
 
 
-def _building(path: RoadPath, rng, s0: float, s1: float, side: int) -> Primitive:
+def _building(path: RoadPath, rng, s0: float, s1: float, side: int, low_texture: float = 0.0) -> Primitive:
     """One building block between s0 and s1 on one side (side = +1 right, -1 left)."""
     setback, depth, height = rng.uniform(BUILD_L, 17.5), rng.uniform(8, 15), rng.uniform(6, 22)
     sc = 0.5 * (s0 + s1)
@@ -218,6 +232,8 @@ def _building(path: RoadPath, rng, s0: float, s1: float, side: int) -> Primitive
     wall = Noisy(tuple(np.clip(np.array(FACADE_COLORS[rng.integers(len(FACADE_COLORS))]) * rng.uniform(0.85, 1.1),
                                0, 1)),
                  fine=0.015, coarse=0.35, c_fine=0.24, c_coarse=0.2, hue=0.04, offset=tuple(rng.uniform(0, 1, 2)))
+    if low_texture > 0:
+        wall = flattened(wall, low_texture)
     glass = Noisy((0.13, 0.15, 0.19), fine=0.03, coarse=0.5, c_fine=0.25, c_coarse=0.5, hue=0.03,
                   offset=tuple(rng.uniform(0, 1, 2)))
     mat = Facade(wall, glass, height, floor_h=rng.uniform(2.9, 3.6), spacing=rng.uniform(2.4, 4.0),
@@ -225,7 +241,7 @@ def _building(path: RoadPath, rng, s0: float, s1: float, side: int) -> Primitive
     return Box(c, (depth / 2, height / 2, (s1 - s0) / 2), R, material=mat, label=C["building"])
 
 
-def make_chunk(path: RoadPath, seed: int, k: int) -> Chunk:
+def make_chunk(path: RoadPath, seed: int, k: int, low_texture: float = 0.0) -> Chunk:
     """Generate the buildings, poles, signs, trees and parked cars of chunk k (s in [50k, 50k + 50))."""
     rng = stream(seed, "street-chunk", k + 1000)
     s_lo, s_hi = k * CHUNK, (k + 1) * CHUNK
@@ -238,7 +254,7 @@ def make_chunk(path: RoadPath, seed: int, k: int) -> Chunk:
             ln = min(rng.uniform(8, 24), s_hi - cur)
             if ln < 6:
                 break
-            prims.append(_building(path, rng, cur, cur + ln, side))
+            prims.append(_building(path, rng, cur, cur + ln, side, low_texture))
             cur += ln + (0.0 if rng.random() < 0.55 else rng.uniform(2, 10))
         for sp in np.sort(rng.uniform(s_lo, s_hi, rng.integers(1, 3))):
             r, height = rng.uniform(0.06, 0.09), rng.uniform(4.5, 8.0)
@@ -324,15 +340,39 @@ class Traffic:
         return MovingCar(obj_id, lane, direction, speed, s0, dims, CAR_COLORS[rng.integers(len(CAR_COLORS))],
                          tuple(rng.uniform(0, 1, 2)))
 
-    def positions(self, i: int, cam_s: float) -> list[tuple[MovingCar, float]]:
-        """(car, s) of every moving car within the view window at frame i."""
+    def positions(self, i: int, cam_s: float, dt: float = 0.0, cam_ds: float = 0.0,
+                  lead: bool = True) -> list[tuple[MovingCar, float]]:
+        """(car, s) of every moving car within frame i's view window, at the time dt frames after frame i (the camera
+        moving cam_ds metres a frame); ``lead=False`` leaves out the lead car."""
         out = []
+        t = i + dt
         for car in self.cars:
-            s = car.s0 + car.direction * car.speed * i
+            s = car.s0 + car.direction * car.speed * t
             if cam_s - VIEW_BEHIND < s < cam_s + VIEW_AHEAD:
                 out.append((car, s))
-        out.append((self.lead, cam_s + 11.0 + 22.0 * float(self.lead_gap(i)) ** 2))
+        if lead:
+            out.append((self.lead, cam_s + dt * cam_ds + 11.0 + 22.0 * float(self.lead_gap(t)) ** 2))
         return out
+
+
+class LeadVan:
+    """The lead car of ``lead_car``: a high-roof van (labelled car, as Cityscapes labels vans) in the camera's lane,
+    its centre GAP m ahead of the camera (a slow smooth signal), at the camera's lateral offset and the road's heading:
+    it drives at the camera's speed and stays nearly still in the image, its rear 5.0-7.2 m from the camera."""
+
+    GAP = (8.0, 10.0)
+
+    def __init__(self, seed: int, obj_id: int):
+        rng = stream(seed, "lead-car")
+        dims = (rng.uniform(1.95, 2.05), rng.uniform(2.6, 2.8), rng.uniform(5.6, 6.0))
+        self.car = MovingCar(obj_id, CAM_LANE, 1, 0.0, 0.0, dims, CAR_COLORS[rng.integers(len(CAR_COLORS))],
+                             tuple(rng.uniform(0, 1, 2)))
+        self.gap = SmoothSignal(rng, (150.0, 300.0), 3)
+
+    def distance(self, t: float) -> float:
+        """Road distance (m) from the camera to the van's centre at time t (frames)."""
+        lo, hi = self.GAP
+        return 0.5 * (lo + hi) + 0.5 * (hi - lo) * float(self.gap(t))
 
 
 class StreetScene:
@@ -340,25 +380,42 @@ class StreetScene:
 
     name = "street"
 
-    def __init__(self, seed: int, frames: int, traffic: bool = True):
-        self.seed, self.traffic_on = seed, traffic
+    def __init__(self, seed: int, frames: int, traffic: bool = True, rotation: float = 0.0, lead_car: bool = False,
+                 low_texture: float = 0.0):
+        self.seed, self.traffic_on, self.low_texture = seed, traffic, float(low_texture)
         rng = stream(seed, "street-camera")
         speed = SmoothSignal(rng, (30.0, 150.0), 3)
-        # Frame by frame (not one vector call): SIMD tails would make values depend on the sequence length.
-        self.speed = np.array([1.0 + 0.2 * float(speed(i)) for i in range(frames)])
+        # Frame by frame (not one vector call): SIMD tails would make values depend on the sequence length. One
+        # frame past the last, so that the pose after the last frame exists.
+        self.speed = np.array([1.0 + 0.2 * float(speed(i)) for i in range(frames + 1)])
         self.cam_s = np.concatenate([[0.0], np.cumsum(self.speed)[:-1]])
         self.weave = SmoothSignal(rng, (40.0, 160.0), 3)
         self.yaw_j = SmoothSignal(rng, (8.0, 40.0), 4, zero_at_start=True)
         self.pitch_j = SmoothSignal(rng, (6.0, 30.0), 4, zero_at_start=True)
         self.roll_j = SmoothSignal(rng, (6.0, 30.0), 4, zero_at_start=True)
-        self.path = RoadPath(stream(seed, "street-path"), float(self.cam_s[-1]) + VIEW_AHEAD)
-        self.traffic = Traffic(seed, self.cam_s)
+        self.path = RoadPath(stream(seed, "street-path"), float(self.cam_s[frames - 1]) + VIEW_AHEAD)
+        self.traffic = Traffic(seed, self.cam_s[:frames])
+        self.lead = LeadVan(seed, self.traffic.lead.obj_id) if lead_car else None
+        self.turn = None
+        if rotation > 0:
+            self.turn = HandHeldRotation(seed, rotation, lambda i: self._car_camera(i)[0], STREET_SWEEPS)
         self._chunks: dict[int, Chunk] = {}
+
+    def lateral(self, t: float) -> float:
+        """The camera's lateral offset l (m) at time t (frames): its lane weaving by +-0.3 m."""
+        return CAM_LANE + 0.3 * float(self.weave(t))
 
     def camera(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(R_wc, centre) of frame i in the render world (y down, ground y = 0)."""
+        R, c = self._car_camera(i)
+        if self.turn is not None:
+            R = self.turn(i)
+        return R, c
+
+    def _car_camera(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_wc, centre) of frame i of the camera fixed to the car: the lane's heading, weaving and small jitter."""
         s = float(self.cam_s[i])
-        lat = CAM_LANE + 0.3 * float(self.weave(i))
+        lat = self.lateral(i)
         dlat = 0.3 * float(self.weave.derivative(i))
         yaw = float(self.path.heading(s)) + np.arctan2(dlat, self.speed[i]) + np.radians(0.3) * float(self.yaw_j(i))
         R = (rot_y(yaw) @ rot_x(np.radians(0.6) * float(self.pitch_j(i)))
@@ -370,28 +427,33 @@ class StreetScene:
     def _chunk(self, k: int) -> Chunk:
         """Chunk k, generated on first use and cached while it is near the camera."""
         if k not in self._chunks:
-            self._chunks[k] = make_chunk(self.path, self.seed, k)
+            self._chunks[k] = make_chunk(self.path, self.seed, k, self.low_texture)
         return self._chunks[k]
 
-    def moving(self, i: int) -> list[tuple[MovingCar, np.ndarray, np.ndarray]]:
-        """(car, R, ground centre) of the moving cars near the camera at frame i (none without traffic)."""
+    def moving(self, i: int, dt: float = 0.0) -> list[tuple[MovingCar, np.ndarray, np.ndarray]]:
+        """(car, R, ground centre) of the moving cars near the camera at frame i, or dt frames after it (without
+        traffic none, but the lead van of ``lead_car``)."""
         out = []
-        if not self.traffic_on:
-            return out
-        for car, s in self.traffic.positions(i, float(self.cam_s[i])):
-            R, c = self.path.frame(s, car.lane, reverse=car.direction < 0)
-            out.append((car, R, c))
+        cam_s, cam_ds = float(self.cam_s[i]), float(self.speed[i])
+        if self.traffic_on:
+            for car, s in self.traffic.positions(i, cam_s, dt, cam_ds, lead=self.lead is None):
+                R, c = self.path.frame(s, car.lane, reverse=car.direction < 0)
+                out.append((car, R, c))
+        if self.lead is not None:
+            t = i + dt
+            R, c = self.path.frame(cam_s + dt * cam_ds + self.lead.distance(t), self.lateral(t))
+            out.append((self.lead.car, R, c))
         return out
 
-    def primitives(self, i: int) -> list[Primitive]:
-        """Everything to render at frame i: ground, nearby static chunks, moving cars."""
+    def primitives(self, i: int, dt: float = 0.0) -> list[Primitive]:
+        """Everything to render at frame i: ground, nearby static chunks, moving cars (those dt frames later)."""
         s = float(self.cam_s[i])
         k0, k1 = int(np.floor((s - VIEW_BEHIND) / CHUNK)), int(np.floor((s + VIEW_AHEAD) / CHUNK))
         for k in [k for k in self._chunks if k < k0]:
             del self._chunks[k]
-        prims: list[Primitive] = [StreetGround(self.path, s)]
+        prims: list[Primitive] = [StreetGround(self.path, s, self.low_texture)]
         for k in range(k0, k1 + 1):
             prims += self._chunk(k).prims
-        for car, R, c in self.moving(i):
+        for car, R, c in self.moving(i, dt):
             prims += make_car(R, c, car.dims, car.color, car.offset, dynamic=True, obj_id=car.obj_id)
         return prims

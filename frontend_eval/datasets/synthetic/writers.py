@@ -23,6 +23,7 @@ class FrameRecord:
     T_w_c: np.ndarray
     exposure: tuple[float, float]
     objects: list = field(default_factory=list)  # (id, 4x4 object-to-world, (W, H, L))
+    subframes: int = 1  # renders averaged into the image (motion blur)
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:
