@@ -36,6 +36,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     min_image_std: 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
   constant_motion: true  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
   initial_forward_guesses: [0.02, 0.05, 0.1]  # extra starts for a frame with no motion history: forward moves of these fractions of the median depth ([] = none), -
+  rotation_guesses_deg: []  # extra starts for every frame: the guess turned by each of these angles about the current camera's x, y and z axes, both ways (6 per angle, DSO's rotation fan; [] = none), degrees
   depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
     n_samples: 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: 2.0  # half-width of the search range in sigma, -

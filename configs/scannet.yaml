@@ -1,4 +1,4 @@
-# scannet.yaml: ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess.
+# scannet.yaml: ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess; hand-held rotation: a fan of starts turned 4 and 8 degrees about each axis, and a 10x stronger affine regulariser so that a gain near zero cannot explain a wrong pose away (results/real).
 # Each key is named after the paper's symbol where there is one; the comment gives its meaning and unit.
 # Unknown keys are rejected by name. Regenerate with: python -m frontend_eval.config
 dataset:  # How sequences are read.
@@ -16,7 +16,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     pyramid_levels: 4  # number of pyramid levels (level 0 = full resolution), -
     iterations: [20, 20, 15, 10]  # max iterations per level, coarse -> fine, one per level, -
     huber_delta: 0.03529411764705882  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
-    w_affine: 0.0001  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
+    w_affine: 0.001  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
     solver: gn  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
     normalisation: depth  # 'depth': eq. (5) over the pixels with depth, those out of view at huber(delta); 'valid': over |V| as printed in the paper, -
     lm_lambda0: 0.01  # initial LM damping at each level (H_ii *= 1 + lambda), -
@@ -36,6 +36,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     min_image_std: 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
   constant_motion: false  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
   initial_forward_guesses: [0.02, 0.05, 0.1]  # extra starts for a frame with no motion history: forward moves of these fractions of the median depth ([] = none), -
+  rotation_guesses_deg: [4.0, 8.0]  # extra starts for every frame: the guess turned by each of these angles about the current camera's x, y and z axes, both ways (6 per angle, DSO's rotation fan; [] = none), degrees
   depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
     n_samples: 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: 2.0  # half-width of the search range in sigma, -

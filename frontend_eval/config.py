@@ -115,10 +115,12 @@ PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
     ),
     "scannet": (
         "ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion "
-        "guess.",
+        "guess; hand-held rotation: a fan of starts turned 4 and 8 degrees about each axis, and a 10x stronger "
+        "affine regulariser so that a gain near zero cannot explain a wrong pose away (results/real).",
         {
             "dataset": {"height": 240, "width": 320},
-            "frontend": {"constant_motion": False, "posterior": {"inv_depth_range": 4.0}},
+            "frontend": {"constant_motion": False, "posterior": {"inv_depth_range": 4.0},
+                         "rotation_guesses_deg": [4.0, 8.0], "tracking": {"w_affine": 1e-3}},
             "evaluation": {"snippet_length": 30, "batch_size": 8},
         },
     ),

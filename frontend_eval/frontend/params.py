@@ -198,6 +198,9 @@ class FrontendParams:
     constant_motion: bool = True  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
     initial_forward_guesses: tuple[float, ...] = (0.02, 0.05, 0.1)  # extra starts for a frame with no motion
     #                                 history: forward moves of these fractions of the median depth ([] = none), -
+    rotation_guesses_deg: tuple[float, ...] = ()  # extra starts for every frame: the guess turned by each of these
+    #                                 angles about the current camera's x, y and z axes, both ways (6 per angle, DSO's
+    #                                 rotation fan; [] = none), degrees
     depth_search: DepthSearchParams = field(default_factory=DepthSearchParams)
     posterior: PosteriorParams = field(default_factory=PosteriorParams)
     semantics: SemanticParams = field(default_factory=SemanticParams)
@@ -213,5 +216,10 @@ class FrontendParams:
             raise ValueError(f"initial_forward_guesses must be a list of numbers, got {self.initial_forward_guesses!r}")
         for i, g in enumerate(self.initial_forward_guesses):
             check_number(f"initial_forward_guesses[{i}]", g, gt=0)
+        rot = self.rotation_guesses_deg
+        if isinstance(rot, (str, bytes)) or not hasattr(rot, "__len__"):
+            raise ValueError(f"rotation_guesses_deg must be a list of numbers, got {rot!r}")
+        for i, g in enumerate(rot):
+            check_number(f"rotation_guesses_deg[{i}]", g, gt=0, le=90)
         object.__setattr__(self, "invalid_prediction",
                            InvalidPrediction.parse(self.invalid_prediction, "invalid_prediction"))

@@ -112,6 +112,30 @@ def _forward_guesses(T_init: Tensor, mu: Tensor, fractions) -> Tensor | None:
     return torch.stack(guesses)
 
 
+def _rotation_guesses(T_init: Tensor, angles_deg) -> Tensor | None:
+    """Extra initial guesses against fast rotation (DSO's fan of rotation perturbations): T_init (B,4,4) turned by
+    ±angle about the current camera's x, y and z axes for each angle in ``angles_deg``, R_δ T_init -> (6·n,B,4,4)."""
+    if not angles_deg:
+        return None
+    eye = torch.zeros(6, dtype=torch.float64)
+    guesses = []
+    for ang in angles_deg:
+        for axis in range(3):
+            for sign in (1.0, -1.0):
+                xi = eye.clone()
+                xi[3 + axis] = sign * float(np.radians(ang))
+                R = G.se3_exp(xi[None]).to(T_init.device, T_init.dtype)
+                guesses.append(R @ T_init)
+    return torch.stack(guesses)
+
+
+def _extra_guesses(T_init: Tensor, mu: Tensor, history: bool, params: FrontendParams) -> Tensor | None:
+    """Every extra start of a frame: the forward guesses without a motion history, the rotation fan always."""
+    parts = [g for g in (None if history else _forward_guesses(T_init, mu, params.initial_forward_guesses),
+                         _rotation_guesses(T_init, params.rotation_guesses_deg)) if g is not None]
+    return torch.cat(parts) if parts else None
+
+
 class TrackedFrame(NamedTuple):
     """What tracking frame i hands to the later steps of Algorithm 1."""
 
@@ -134,7 +158,7 @@ def track_frame(st: BatchState, i: int, I_f: Tensor, setting: Setting, params: F
         T_guess = st.T_w_c[:, i - 1]
     T_f_kf_init = (G.invert_pose(T_guess) @ st.T_w_kf).to(torch.float32)
     weights = st.depth.inlier_probability if setting.down_weighting else None
-    guesses = None if history else _forward_guesses(T_f_kf_init, st.depth.mu, params.initial_forward_guesses)
+    guesses = _extra_guesses(T_f_kf_init, st.depth.mu, history, params)
     res = track(I_f, st.I_kf, st.depth.mu, st.K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=st.ab,
                 params=params.tracking, extra_guesses=guesses, backend=backend)
     ok = ~res.failed.cpu()

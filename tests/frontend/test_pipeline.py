@@ -15,6 +15,7 @@ Measured on the fixtures below (street 24 frames seed 3, 128x416; room 12 frames
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 
 import numpy as np
@@ -439,3 +440,23 @@ def test_backend_is_recorded(room):
     pred = make_predictor("simulated", room)
     (r,) = run_snippets(room, [np.arange(0, 3)], pred, SETTINGS["none"], backend=Backend("torch", "chosen by the test"))
     assert r.backend == "torch (chosen by the test)"
+
+
+def test_rotation_guesses_turn_the_guess_about_each_camera_axis():
+    """_rotation_guesses: for each angle six starts R_δ T with R_δ a turn by ±angle about the current camera's x, y,
+    z axes (Rodrigues by hand: about y by θ, R = [[c, 0, s], [0, 1, 0], [−s, 0, c]]); none without angles."""
+    from frontend_eval.frontend.pipeline import _extra_guesses, _rotation_guesses
+
+    T = torch.eye(4, dtype=torch.float64)[None].repeat(2, 1, 1)
+    T[1, :3, 3] = torch.tensor([0.5, -0.2, 1.0], dtype=torch.float64)
+    g = _rotation_guesses(T, (4.0, 8.0))
+    assert g.shape == (12, 2, 4, 4)
+    th = math.radians(8.0)
+    c, s = math.cos(th), math.sin(th)
+    R_y = torch.tensor([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=torch.float64)
+    torch.testing.assert_close(g[6 + 2, 1, :3, :3], R_y)  # second angle, +y
+    torch.testing.assert_close(g[6 + 2, 1, :3, 3], R_y @ T[1, :3, 3])  # R_δ T: the translation turns too
+    angles = torch.rad2deg(torch.arccos(((g[..., 0, 0] + g[..., 1, 1] + g[..., 2, 2]) - 1) / 2))
+    torch.testing.assert_close(angles, torch.tensor([4.0] * 6 + [8.0] * 6, dtype=torch.float64)[:, None].expand(12, 2))
+    assert _rotation_guesses(T, ()) is None
+    assert _extra_guesses(T, torch.ones(2, 4, 4), True, FrontendParams()) is None  # history, no fan: no extras
