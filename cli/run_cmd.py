@@ -27,7 +27,8 @@ from .common import command_line, handle_errors, terminal_log
                    "--protocol sequence].")
 @click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
               help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
-                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module).")
+                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module), "
+                   "constant:METRES (every pixel at one depth: the floor a prior must beat).")
 @click.option("--snippet-length", type=click.IntRange(min=2), default=None,
               help="Frames per snippet (default: the config's; 5 = KITTI protocol, 30 = ScanNet protocol).")
 @click.option("--protocol", type=click.Choice(Protocol.values()), default=Protocol.SNIPPETS.value, show_default=True,

@@ -14,7 +14,8 @@ from .common import handle_errors
               help="Ablation: full (O.M.+P.U.+D.W.), om_dw, pu_dw, om_pu or none.")
 @click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
               help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
-                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module).")
+                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module), "
+                   "constant:METRES (every pixel at one depth: the floor a prior must beat).")
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name (kitti, scannet, synthetic); default by dataset kind.")
 @click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,

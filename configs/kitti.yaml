@@ -14,7 +14,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     min_valid_ratio: 0.5  # insert a keyframe when |V| / (pixels with depth) falls below this, fraction
   tracking:  # Direct image alignment, eq. (5) (paper §IV "Pose Estimation"; defaults after DSO and LSD-SLAM).
     pyramid_levels: 3  # number of pyramid levels (level 0 = full resolution), -
-    iterations: [20, 15, 10]  # max iterations per level, coarse -> fine, one per level, -
+    iterations: [20, 20, 30]  # max iterations per level, coarse -> fine, one per level, -
     huber_delta: 0.03529411764705882  # Huber threshold on the residual, intensity units on [0, 1] (DSO 9/255)
     w_affine: 0.0001  # weight w of the affine regulariser w[(a-1)^2 + b^2], same units as the mean Huber cost
     solver: gn  # 'gn' (Gauss-Newton) or 'lm' (Levenberg-Marquardt), -
@@ -34,9 +34,11 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     min_affine_gain: 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
     max_affine_gain: 4.0  # fail if the affine gain a ends above this, -
     min_image_std: 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
+    max_photometric_error: .inf  # fail if the final mean weighted |residual| at level 0 is above this (a pose that does not explain the frame), intensity [0,1]
   constant_motion: true  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
   initial_forward_guesses: [0.02, 0.05, 0.1]  # extra starts for a frame with no motion history: forward moves of these fractions of the median depth ([] = none), -
   rotation_guesses_deg: []  # extra starts for every frame: the guess turned by each of these angles about the current camera's x, y and z axes, both ways (6 per angle, DSO's rotation fan; [] = none), degrees
+  retry_rotation_guesses_deg: [3.0, 6.0, 12.0, 16.0]  # a frame whose tracking failed (diverged, implausible gain, too few valid pixels) is tracked once more from the guess, the last pose and the guess turned by these angles about each axis, chosen over the two coarsest levels, with a = 1, b = 0 ([] = no retry), degrees
   depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
     n_samples: 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: 2.0  # half-width of the search range in sigma, -

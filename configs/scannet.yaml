@@ -1,4 +1,4 @@
-# scannet.yaml: ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess; hand-held rotation: a fan of starts turned 4 and 8 degrees about each axis, and a 10x stronger affine regulariser so that a gain near zero cannot explain a wrong pose away (results/real).
+# scannet.yaml: ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion guess; hand-held rotation: a fan of starts turned 4 and 8 degrees about each axis, and a 10x stronger affine regulariser so that a gain near zero cannot explain a wrong pose away, and a frame left with a mean |residual| above 0.05 counts as failed (results/real).
 # Each key is named after the paper's symbol where there is one; the comment gives its meaning and unit.
 # Unknown keys are rejected by name. Regenerate with: python -m frontend_eval.config
 dataset:  # How sequences are read.
@@ -34,9 +34,11 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     min_affine_gain: 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
     max_affine_gain: 4.0  # fail if the affine gain a ends above this, -
     min_image_std: 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
+    max_photometric_error: 0.05  # fail if the final mean weighted |residual| at level 0 is above this (a pose that does not explain the frame), intensity [0,1]
   constant_motion: false  # initialise each frame's pose by the constant-motion model (off for ScanNet), -
   initial_forward_guesses: [0.02, 0.05, 0.1]  # extra starts for a frame with no motion history: forward moves of these fractions of the median depth ([] = none), -
   rotation_guesses_deg: [4.0, 8.0]  # extra starts for every frame: the guess turned by each of these angles about the current camera's x, y and z axes, both ways (6 per angle, DSO's rotation fan; [] = none), degrees
+  retry_rotation_guesses_deg: [3.0, 6.0, 12.0, 16.0]  # a frame whose tracking failed (diverged, implausible gain, too few valid pixels) is tracked once more from the guess, the last pose and the guess turned by these angles about each axis, chosen over the two coarsest levels, with a = 1, b = 0 ([] = no retry), degrees
   depth_search:  # Discrete depth search (paper §IV-C): grid over mu +- 2 sigma maximising 3x3 NCC.
     n_samples: 8  # inverse-depth candidates over mu +- n_sigma * sigma (16 gave the same ATE, 2x slower), count
     n_sigma: 2.0  # half-width of the search range in sigma, -

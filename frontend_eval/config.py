@@ -104,8 +104,9 @@ def dump_config(cfg: Config) -> str:
 
 # The presets in configs/*.yaml are these overrides of the defaults, written with every field's meaning and unit
 # by ``python -m frontend_eval.config`` (a test checks the files and this table agree).
-#: At 128x416 the alignment runs on 3 levels (down to 32x104), iterations coarse -> fine.
-_STREET_PYRAMID = {"tracking": {"pyramid_levels": 3, "iterations": [20, 15, 10]}}
+#: At 128x416 the alignment runs on 3 levels (down to 32x104), iterations coarse -> fine; the finest level gets 30:
+#: where it restarts from the start pose (solver._checked_start) it has a longer way to go (results/real).
+_STREET_PYRAMID = {"tracking": {"pyramid_levels": 3, "iterations": [20, 20, 30]}}
 PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
     "kitti": (
         "KITTI odometry / KITTI raw: 128x416 like SfMLearner, 5-frame snippets (Zhou ATE), constant-motion guess, "
@@ -116,11 +117,13 @@ PRESET_OVERRIDES: dict[str, tuple[str, dict]] = {
     "scannet": (
         "ScanNet / TUM RGB-D: 240x320, 30-frame non-overlapping snippets (aligned ATE, mIoU), no constant-motion "
         "guess; hand-held rotation: a fan of starts turned 4 and 8 degrees about each axis, and a 10x stronger "
-        "affine regulariser so that a gain near zero cannot explain a wrong pose away (results/real).",
+        "affine regulariser so that a gain near zero cannot explain a wrong pose away, and a frame left with a mean "
+        "|residual| above 0.05 counts as failed (results/real).",
         {
             "dataset": {"height": 240, "width": 320},
             "frontend": {"constant_motion": False, "posterior": {"inv_depth_range": 4.0},
-                         "rotation_guesses_deg": [4.0, 8.0], "tracking": {"w_affine": 1e-3}},
+                         "rotation_guesses_deg": [4.0, 8.0],
+                         "tracking": {"w_affine": 1e-3, "max_photometric_error": 0.05}},
             "evaluation": {"snippet_length": 30, "batch_size": 8},
         },
     ),

@@ -242,7 +242,7 @@ def test_valid_parameters_still_load_and_iterations_are_ints():
     from frontend_eval.frontend.tracking import TrackingParams
 
     # the 128x416 presets align on 3 levels (results/real: a 16x52 fourth level biases the translation), ScanNet on 4
-    for name, iterations in (("kitti", (20, 15, 10)), ("scannet", (20, 20, 15, 10)), ("synthetic", (20, 15, 10))):
+    for name, iterations in (("kitti", (20, 20, 30)), ("scannet", (20, 20, 15, 10)), ("synthetic", (20, 20, 30))):
         tracking = load_config(name).frontend.tracking
         assert tracking.iterations == iterations and tracking.pyramid_levels == len(iterations)
         assert all(type(v) is int for v in tracking.iterations)

@@ -65,6 +65,8 @@ class TrackingParams:
     min_affine_gain: float = 0.25  # fail if the affine gain a ends below this (e.g. a black frame), -
     max_affine_gain: float = 4.0  # fail if the affine gain a ends above this, -
     min_image_std: float = 0.005  # fail if the current frame's intensity std is below this (no texture), [0,1]
+    max_photometric_error: float = float("inf")  # fail if the final mean weighted |residual| at level 0 is above this
+    #                                 (a pose that does not explain the frame), intensity [0,1]
 
     def __post_init__(self):
         """ValueError naming the field when a value is outside its range (inf allowed on the 'fail if above' bounds)."""
@@ -94,6 +96,7 @@ class TrackingParams:
             raise ValueError(f"min_affine_gain ({self.min_affine_gain:g}) must be below max_affine_gain "
                              f"({self.max_affine_gain:g})")
         check_number("min_image_std", self.min_image_std, ge=0)
+        check_number("max_photometric_error", self.max_photometric_error, gt=0, finite=False)
 
 
 def check_iterations(iterations, levels: int) -> tuple[int, ...]:
@@ -201,6 +204,10 @@ class FrontendParams:
     rotation_guesses_deg: tuple[float, ...] = ()  # extra starts for every frame: the guess turned by each of these
     #                                 angles about the current camera's x, y and z axes, both ways (6 per angle, DSO's
     #                                 rotation fan; [] = none), degrees
+    retry_rotation_guesses_deg: tuple[float, ...] = (3.0, 6.0, 12.0, 16.0)  # a frame whose tracking failed (diverged,
+    #                                 implausible gain, too few valid pixels) is tracked once more from the guess, the
+    #                                 last pose and the guess turned by these angles about each axis, chosen over the
+    #                                 two coarsest levels, with a = 1, b = 0 ([] = no retry), degrees
     depth_search: DepthSearchParams = field(default_factory=DepthSearchParams)
     posterior: PosteriorParams = field(default_factory=PosteriorParams)
     semantics: SemanticParams = field(default_factory=SemanticParams)
@@ -216,10 +223,11 @@ class FrontendParams:
             raise ValueError(f"initial_forward_guesses must be a list of numbers, got {self.initial_forward_guesses!r}")
         for i, g in enumerate(self.initial_forward_guesses):
             check_number(f"initial_forward_guesses[{i}]", g, gt=0)
-        rot = self.rotation_guesses_deg
-        if isinstance(rot, (str, bytes)) or not hasattr(rot, "__len__"):
-            raise ValueError(f"rotation_guesses_deg must be a list of numbers, got {rot!r}")
-        for i, g in enumerate(rot):
-            check_number(f"rotation_guesses_deg[{i}]", g, gt=0, le=90)
+        for name in ("rotation_guesses_deg", "retry_rotation_guesses_deg"):
+            rot = getattr(self, name)
+            if isinstance(rot, (str, bytes)) or not hasattr(rot, "__len__"):
+                raise ValueError(f"{name} must be a list of numbers, got {rot!r}")
+            for i, g in enumerate(rot):
+                check_number(f"{name}[{i}]", g, gt=0, le=90)
         object.__setattr__(self, "invalid_prediction",
                            InvalidPrediction.parse(self.invalid_prediction, "invalid_prediction"))

@@ -16,15 +16,18 @@ Algorithm 1, line by line:
 
 Poses are returned relative to each snippet's first frame (``T_c0_c``, camera-to-first-camera). Keyframes are
 inserted per snippet, so the B elements of a batch may switch keyframes at different frames; every tensor op runs
-on all B at once with masks. A frame whose tracking failed keeps the constant-motion guess as its pose, is flagged
-``failed`` with the reason, and becomes a new keyframe so that the snippet continues; any failed frame makes the
-whole snippet a failed snippet for evaluation.
+on all B at once with masks. Every frame may start from several poses (the guess, a fan of rotated guesses, forward
+guesses without a motion history); a frame whose tracking failed is tried once more from a wider fan
+(_retry_failed), and if that fails too it keeps the guess as its pose, is flagged ``failed`` with the reason, and
+becomes a new keyframe so that the snippet continues; any failed frame makes the whole snippet a failed snippet for
+evaluation.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+import dataclasses
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -136,6 +139,49 @@ def _extra_guesses(T_init: Tensor, mu: Tensor, history: bool, params: FrontendPa
     return torch.cat(parts) if parts else None
 
 
+#: Failures a second try from other starts cannot mend (the data, not the start, is at fault).
+_NOT_RETRIED = ("no pixel with valid keyframe inverse depth", "non-finite initial guess",
+                "current frame has no texture")
+
+
+def _retry_failed(res: TrackingResult, inputs: tuple, T_init: Tensor, T_last: Tensor, params: FrontendParams,
+                  backend: Backend) -> TrackingResult:
+    """Track the failed elements of ``res`` once more (DSO's recovery: try more starts before giving a frame up):
+    from the guess T_init, the last pose T_last (zero motion) and the guess turned by each retry angle about each
+    axis, chosen over the two coarsest levels, from a = 1, b = 0. inputs: (I_f, I_kf, μ, K, weights or None), all
+    (B, ...). Where the retry succeeds its result replaces the failure (iterations add up) -> TrackingResult."""
+    redo = [b for b, r in enumerate(res.reasons) if r and not r.startswith(_NOT_RETRIED)]
+    if not redo or not params.retry_rotation_guesses_deg:
+        return res
+    dev = T_init.device
+    idx = torch.tensor(redo, dtype=torch.long, device=dev)
+    I_f, I_kf, mu, K, weights = (None if x is None else x.index_select(0, idx) for x in inputs)
+    T0 = T_init.index_select(0, idx)
+    guesses = torch.cat([T_last.index_select(0, idx).to(T0.dtype)[None],
+                         _rotation_guesses(T0, params.retry_rotation_guesses_deg)])
+    tp = dataclasses.replace(params.tracking, multistart_levels=min(2, params.tracking.pyramid_levels))
+    sub = track(I_f, I_kf, mu, K, weights=weights, T_f_kf_init=T0, params=tp, extra_guesses=guesses, backend=backend)
+    fixed = [k for k in range(len(redo)) if not sub.reasons[k]]
+    log.debug("tracking retried %d failed pair(s), %d recovered", len(redo), len(fixed))
+    if not fixed:
+        return res
+    out = dataclasses.replace(res, reasons=list(res.reasons))
+    src = torch.tensor(fixed, dtype=torch.long)
+    dst = torch.tensor([redo[k] for k in fixed], dtype=torch.long)
+    for f in dataclasses.fields(TrackingResult):
+        if f.name == "reasons":
+            continue
+        whole, part = getattr(out, f.name).clone(), getattr(sub, f.name)
+        part = part.index_select(0, src.to(part.device))
+        if f.name == "iterations":
+            part = part + whole.index_select(0, dst.to(whole.device))
+        whole[dst.to(whole.device)] = part.to(whole.dtype)
+        setattr(out, f.name, whole)
+    for k in fixed:
+        out.reasons[redo[k]] = ""
+    return out
+
+
 class TrackedFrame(NamedTuple):
     """What tracking frame i hands to the later steps of Algorithm 1."""
 
@@ -161,6 +207,9 @@ def track_frame(st: BatchState, i: int, I_f: Tensor, setting: Setting, params: F
     guesses = _extra_guesses(T_f_kf_init, st.depth.mu, history, params)
     res = track(I_f, st.I_kf, st.depth.mu, st.K, weights=weights, T_f_kf_init=T_f_kf_init, ab_init=st.ab,
                 params=params.tracking, extra_guesses=guesses, backend=backend)
+    if bool(res.failed.any()):
+        T_last = (G.invert_pose(st.T_w_c[:, i - 1]) @ st.T_w_kf).to(torch.float32)
+        res = _retry_failed(res, (I_f, st.I_kf, st.depth.mu, st.K, weights), T_f_kf_init, T_last, params, backend)
     ok = ~res.failed.cpu()
     okd = ok.to(dev)
     T_f_kf = torch.where(okd[:, None, None], res.T_f_kf, T_f_kf_init)

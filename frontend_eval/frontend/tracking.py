@@ -14,7 +14,9 @@ have one home each: the pyramid in pyramid.py, the objective and its normal equa
 step and the iterations in solver.py; this module chooses the path, runs it and judges the result.
 
 Failures (no valid depth, non-finite values, |V| ratio below the minimum, a cost or a pose jump beyond the sanity
-bounds) are flagged per element with a reason, and their pose and a, b are NaN, never a plausible-looking value.
+bounds, an implausible affine gain, a final photometric error above max_photometric_error) are flagged per element
+with a reason, and their pose and a, b are NaN, never a plausible-looking value. The result also carries the
+condition number of the translation part of the Gauss-Newton system at the estimate (health.py).
 
 Directions: ``T_f_kf`` maps keyframe coordinates into the current frame (X_f = T_f_kf X_kf), the transform the
 warp uses; ``T_kf_f`` = T_f_kf⁻¹ (frame into keyframe) is the package's naming convention for relative poses.
@@ -299,7 +301,7 @@ def _result(out: _Aligned, params: TrackingParams, dev) -> TrackingResult:
                 cost_finite=math.isfinite(cost32[i]), valid_ratio=float(valid_ratio[i]), cost=float(cost32[i]),
                 cost_init=float(cost_init32[i]), jump=float(jump[i]), median_depth=float(out.median_depth[i]),
                 rot_deg=float(rot_deg[i]), params=params,
-            ) or _frame_failure(float(out.frame_std[i]), float(out.ab[i, 0]), params)
+            ) or _frame_failure(float(out.frame_std[i]), float(out.ab[i, 0]), float(out.abs_err[i]), params)
         )
     failed = np.array([bool(r) for r in reasons])
 
@@ -323,12 +325,16 @@ def _result(out: _Aligned, params: TrackingParams, dev) -> TrackingResult:
     )
 
 
-def _frame_failure(frame_std: float, gain: float, params: TrackingParams) -> str:
-    """Failures that no cost test sees: a frame without texture, or an affine gain that explains the image away."""
+def _frame_failure(frame_std: float, gain: float, abs_err: float, params: TrackingParams) -> str:
+    """Failures that no cost test sees: a frame without texture, an affine gain that explains the image away, a
+    pose that leaves the frame unexplained."""
     if frame_std < params.min_image_std:
         return f"current frame has no texture (intensity std {frame_std:.4f} below {params.min_image_std:g})"
     if math.isfinite(gain) and not params.min_affine_gain <= gain <= params.max_affine_gain:
         return f"affine gain a = {gain:.3g} outside [{params.min_affine_gain:g}, {params.max_affine_gain:g}]"
+    if abs_err > params.max_photometric_error:
+        return (f"photometric error {abs_err:.3g} above {params.max_photometric_error:g} (mean weighted |residual| "
+                f"after tracking)")
     return ""
 
 

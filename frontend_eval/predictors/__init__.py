@@ -7,12 +7,14 @@
 - ``files:DIR`` — precomputed per-frame files in ``DIR/<sequence>/`` (``files`` module doc for the layout);
 - ``sensor`` — the dataset's depth sensor (ScanNet, TUM), holes filled;
 - ``network:CKPT`` — a trained depth network (a ``frontend-eval train`` checkpoint or folder, or a TorchScript
-  module) and optionally a semantic one (``NetworkPredictorParams``; ``network`` module doc for the contract).
+  module) and optionally a semantic one (``NetworkPredictorParams``; ``network`` module doc for the contract);
+- ``constant:METRES`` — every pixel at one depth, the floor a learned prior must beat.
 """
 
 from __future__ import annotations
 
 from .base import FramePrediction, InvalidPrediction, Prediction, Predictor, stack_predictions
+from .constant import ConstantDepthPredictor
 from .factory import PREDICTOR_SPECS, PredictorKind, make_predictor, predictor_params
 from .files import FilesPredictor
 from .network import NetworkPredictor, NetworkPredictorParams
@@ -23,6 +25,7 @@ from .simulated import SimulatedPredictor, SimulatedPredictorParams
 __all__ = [
     "PREDICTOR_SPECS",
     "AllOnesMask",
+    "ConstantDepthPredictor",
     "FilesPredictor",
     "FramePrediction",
     "InvalidPrediction",

@@ -9,6 +9,7 @@ from ..datasets.base import Sequence
 from ..errors import ConfigError
 from ..validation import Choice
 from .base import Predictor
+from .constant import ConstantDepthPredictor, parse_depth
 from .files import FilesPredictor
 from .network import NetworkPredictor, NetworkPredictorParams
 from .sensor import SensorPredictor
@@ -24,11 +25,12 @@ class PredictorKind(Choice):
     FILES = "files"
     SENSOR = "sensor"
     NETWORK = "network"
+    CONSTANT = "constant"
 
 
 #: What follows the colon for the kinds that take an argument (the others are the kind alone).
-_ARGUMENT = {PredictorKind.FILES: "DIR", PredictorKind.NETWORK: "CKPT"}
-#: The spec forms, as messages list them: simulated, files:DIR, sensor, network:CKPT.
+_ARGUMENT = {PredictorKind.FILES: "DIR", PredictorKind.NETWORK: "CKPT", PredictorKind.CONSTANT: "METRES"}
+#: The spec forms, as messages list them: simulated, files:DIR, sensor, network:CKPT, constant:METRES.
 PREDICTOR_SPECS = tuple(f"{k}:{_ARGUMENT[k]}" if k in _ARGUMENT else k.value for k in PredictorKind)
 
 
@@ -79,6 +81,8 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
         if unknown:
             raise ConfigError(f"unknown files predictor option(s): {', '.join(unknown)} (allowed: mask_from_conf)")
         predictor = FilesPredictor(arg, **opts)
+    elif kind == PredictorKind.CONSTANT:
+        predictor = ConstantDepthPredictor(parse_depth(arg.strip()))
     else:  # NetworkPredictor rejects an empty path itself
         predictor = NetworkPredictor(arg.strip(), NetworkPredictorParams.from_any(params))
     if sequence is not None:

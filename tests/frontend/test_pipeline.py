@@ -422,7 +422,8 @@ def test_track_frame_starts_from_the_constant_motion_guess(monkeypatch, constant
     prior = keyframe_prior(torch.full((1, h, w), 0.5), torch.ones(1, h, w), 0.1, 10.0)
     st = BatchState.start([None], [np.arange(4)], K, torch.rand(1, h, w), prior, prior.mu, None, [0])
     st.T_w_c[0, 1] = M  # frame 1 tracked
-    params = FrontendParams(constant_motion=constant_motion, initial_forward_guesses=(0.1,))
+    params = FrontendParams(constant_motion=constant_motion, initial_forward_guesses=(0.1,),
+                            retry_rotation_guesses_deg=())  # no retry: one call per frame
     image = torch.rand(1, h, w)
     for i in (2, 3):
         tracked = track_frame(st, i, image, SETTINGS["none"], params, Backend("torch", "test"))
@@ -460,3 +461,38 @@ def test_rotation_guesses_turn_the_guess_about_each_camera_axis():
     torch.testing.assert_close(angles, torch.tensor([4.0] * 6 + [8.0] * 6, dtype=torch.float64)[:, None].expand(12, 2))
     assert _rotation_guesses(T, ()) is None
     assert _extra_guesses(T, torch.ones(2, 4, 4), True, FrontendParams()) is None  # history, no fan: no extras
+
+
+def test_a_failed_frame_is_retried_from_more_starts(monkeypatch):
+    """_retry_failed: a pair that diverged is tracked again (one pair, from the guess, the last pose and 6 turns per
+    retry angle, multistart over 2 levels, a = 1, b = 0) and its result replaces the failure with the iterations
+    of both tries; a pair that failed for its data ("no texture") is not retried and stays failed."""
+    calls = []
+
+    def stub(I_f, I_kf, mu, K, T_f_kf_init=None, extra_guesses=None, params=None, **kw):
+        calls.append((I_f.shape[0], extra_guesses.shape[0] if extra_guesses is not None else 0, params, kw))
+        B = I_f.shape[0]
+        first = len(calls) == 1
+        T = torch.full((B, 4, 4), float("nan")) if first else T_f_kf_init + 1.0
+        return TrackingResult(T_f_kf=T, a=torch.ones(B), b=torch.zeros(B), valid_ratio=torch.full((B,), 0.5),
+                              n_valid=torch.full((B,), 10, dtype=torch.int64), photometric_error=torch.zeros(B),
+                              cost=torch.ones(B), iterations=torch.full((B,), 7 if first else 5, dtype=torch.int64),
+                              translation_condition=torch.ones(B, dtype=torch.float64),
+                              failed=torch.full((B,), first), reasons=(["diverged: test", "current frame has no "
+                                                                        "texture (test)"] if first else [""] * B))
+
+    monkeypatch.setattr(pipeline, "track", stub)
+    h = w = 16
+    K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]]).repeat(2, 1, 1)
+    prior = keyframe_prior(torch.full((2, h, w), 0.5), torch.ones(2, h, w), 0.1, 10.0)
+    st = BatchState.start([None, None], [np.arange(3)] * 2, K, torch.rand(2, h, w), prior, prior.mu, None, [0, 0])
+    st.T_w_c[:, 1] = torch.eye(4, dtype=torch.float64)
+    params = FrontendParams(retry_rotation_guesses_deg=(3.0, 6.0))
+    tracked = track_frame(st, 2, torch.rand(2, h, w), SETTINGS["none"], params, Backend("torch", "test"))
+    assert len(calls) == 2
+    assert calls[1][0] == 1 and calls[1][1] == 1 + 12  # one pair: the last pose and 2 x 6 turns
+    assert calls[1][2].multistart_levels == 2
+    assert tracked.ok.tolist() == [True, False]
+    assert tracked.result.reasons == ["", "current frame has no texture (test)"]
+    assert tracked.result.iterations.tolist() == [12, 7]
+    assert st.reasons[0][2] == "" and st.reasons[1][2].startswith("current frame")

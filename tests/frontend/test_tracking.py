@@ -505,3 +505,15 @@ def test_backend_argument_selects_the_path(clean_pair):
     default = track(*args)
     chosen = track(*args, backend=select_backend("cpu"))
     assert torch.equal(default.T_f_kf, chosen.T_f_kf) and torch.equal(default.cost, chosen.cost)
+
+
+def test_a_pose_that_leaves_the_frame_unexplained_fails(clean_pair):
+    """max_photometric_error: the converged pair's mean weighted |r| (about 1e-3 here, noise free) passes a bound
+    above it and fails one below it, with the error and the bound in the reason."""
+    I_kf, I_f, mu, _, _ = clean_pair
+    args = (*_batch(I_f, I_kf, mu), K_KITTI[None].float())
+    ok = track(*args, params=TrackingParams(max_photometric_error=0.05))
+    err = float(ok.photometric_error[0])
+    assert not bool(ok.failed[0]) and err < 0.05
+    bad = track(*args, params=TrackingParams(max_photometric_error=err / 2))
+    assert bool(bad.failed[0]) and bad.reasons[0].startswith(f"photometric error {err:.3g} above {err / 2:g}")

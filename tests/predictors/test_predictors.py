@@ -457,5 +457,20 @@ def test_predictor_params_pick_the_configs_section():
     assert predictor_params(" sensor ", cfg, "cuda") is cfg.sensor
     assert predictor_params("files:/tmp/x", cfg) is None
     with pytest.raises(ConfigError, match=r"unknown predictor 'magic' \(valid: simulated, files:DIR, sensor, "
-                                          r"network:CKPT\)"):
+                                          r"network:CKPT, constant:METRES\)"):
         predictor_params("magic", cfg)
+
+
+def test_constant_depth_predictor():
+    """constant:METRES: inverse depth 1/15 everywhere at the sequence's working size, mask all ones, no classes;
+    a spec without a positive finite depth is refused naming it."""
+    from types import SimpleNamespace
+
+    seq = SimpleNamespace(height=4, width=6)
+    p = make_predictor("constant:15").predict(seq, [0, 3])
+    assert tuple(p.inv_depth.shape) == (2, 4, 6) and p.class_probs is None
+    assert torch.all(p.inv_depth == torch.tensor(1.0 / 15.0, dtype=torch.float32))
+    assert torch.all(p.inlier_prob == 1.0)
+    for bad in ("constant:", "constant:-3", "constant:nan", "constant:far"):
+        with pytest.raises(ConfigError, match=r"the depth must be a positive number of metres"):
+            make_predictor(bad)
