@@ -33,11 +33,12 @@ sources:
         pyramid_levels: 3
         iterations:
         - 20
-        - 15
-        - 10
+        - 20
+        - 30
         huber_delta: 0.03529411764705882
         w_affine: 0.0001
         solver: gn
+        normalisation: depth
         lm_lambda0: 0.01
         min_valid_ratio: 0.1
         step_tol: 0.0001
@@ -47,16 +48,24 @@ sources:
         max_rotation_jump_deg: 30.0
         max_cost_increase: 0.5
         accumulate_float64: false
+        check_coarse_levels: true
         multistart_levels: 1
         cpu_chunk_pixels: 65536
         min_affine_gain: 0.25
         max_affine_gain: 4.0
         min_image_std: 0.005
+        max_photometric_error: .inf
       constant_motion: true
       initial_forward_guesses:
       - 0.02
       - 0.05
       - 0.1
+      rotation_guesses_deg: []
+      retry_rotation_guesses_deg:
+      - 3.0
+      - 6.0
+      - 12.0
+      - 16.0
       depth_search:
         n_samples: 8
         n_sigma: 2.0
@@ -162,8 +171,9 @@ sources:
         - 15
         - 10
         huber_delta: 0.03529411764705882
-        w_affine: 0.0001
+        w_affine: 0.001
         solver: gn
+        normalisation: depth
         lm_lambda0: 0.01
         min_valid_ratio: 0.1
         step_tol: 0.0001
@@ -173,16 +183,26 @@ sources:
         max_rotation_jump_deg: 30.0
         max_cost_increase: 0.5
         accumulate_float64: false
+        check_coarse_levels: true
         multistart_levels: 1
         cpu_chunk_pixels: 65536
         min_affine_gain: 0.25
         max_affine_gain: 4.0
         min_image_std: 0.005
+        max_photometric_error: 0.05
       constant_motion: false
       initial_forward_guesses:
       - 0.02
       - 0.05
       - 0.1
+      rotation_guesses_deg:
+      - 4.0
+      - 8.0
+      retry_rotation_guesses_deg:
+      - 3.0
+      - 6.0
+      - 12.0
+      - 16.0
       depth_search:
         n_samples: 8
         n_sigma: 2.0

@@ -41,12 +41,12 @@ def _position_error(T_f_kf: torch.Tensor, T_true: torch.Tensor) -> float:
     return float((c - c_true).norm())
 
 
-@pytest.mark.parametrize("frame", [3, 4])
-def test_tracking_started_at_the_truth_stays_there(turn_51, frame):
+@pytest.mark.parametrize("frame,unchecked_error", [(3, 0.08), (4, 0.5)])
+def test_tracking_started_at_the_truth_stays_there(turn_51, frame, unchecked_error):
     """Cause 2 (fails without the coarse-level check): frames 3 and 4 of turn_51 against keyframe 0 (3 and 4 m of
-    forward motion through a turn), started at the true pose. The 32x104 level's minimum lies 0.3-0.8 m away, and
-    without the check the finer levels stay in that basin; with it they restart from the start, whose fine-level
-    cost is lower, and the estimate stays within 10 cm of the truth."""
+    forward motion through a turn), started at the true pose. The 32x104 level's minimum lies off the truth, and
+    without the check the finer levels stay in that basin (0.10 and 0.79 m away with the preset's iterations); with
+    it they restart from the start, whose fine-level cost is lower, and the estimate stays within 5 cm."""
     seq, mu, K = turn_51
     I_kf, I_f = (torch.from_numpy(seq.gray(i))[None] for i in (0, frame))
     T_true = _true_T_f_kf(seq, frame)
@@ -54,8 +54,8 @@ def test_tracking_started_at_the_truth_stays_there(turn_51, frame):
     fixed = track(I_f, I_kf, mu, K, T_f_kf_init=T_true, params=params)
     unchecked = track(I_f, I_kf, mu, K, T_f_kf_init=T_true,
                       params=dataclasses.replace(params, check_coarse_levels=False))
-    assert _position_error(fixed.T_f_kf, T_true) < 0.1
-    assert _position_error(unchecked.T_f_kf, T_true) > 0.2  # the cause, still there without the check
+    assert _position_error(fixed.T_f_kf, T_true) < 0.05
+    assert _position_error(unchecked.T_f_kf, T_true) > unchecked_error  # the cause, still there without the check
 
 
 def test_checked_start_picks_the_cheaper_pose_per_element(turn_51):
