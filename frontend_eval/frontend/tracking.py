@@ -207,32 +207,26 @@ def _track_native(I_f, I_kf, mu, K, weights, starts: Tensor, ab0: Tensor, params
     Ts, abs_, init_finite, active = _starts(starts_np, ab0_np, n_depth)
     C, B = Ts.shape[:2]
     n_multi = min(params.multistart_levels, params.pyramid_levels) if C > 1 else 0
-    T, ab, lvl0, iters, sel = native.align(
+    T, ab, lvl0, iters, sel, sums0 = native.align(
         [(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam) for lv in levels], Ts, abs_, active,
         params.iterations[::-1], n_multi, params.solver == Solver.LM, params.min_z, params.huber_delta,
         params.w_affine, params.lm_lambda0, params.step_tol, params.rel_cost_tol,
         by_depth=params.normalisation == Normalisation.DEPTH, check_levels=params.check_coarse_levels)
     idx = np.arange(B)
-    H0 = _native_system(levels[0], T, ab, params)
+    H0 = _native_system(sums0, params)
     return _Aligned(T=T.astype(np.float32).astype(np.float64), ab=ab.astype(np.float32).astype(np.float64),
                     T0=starts_np[sel, idx], init_finite=init_finite[sel, idx], cost=lvl0[:, 0], cost_init=lvl0[:, 3],
                     n_valid=np.rint(lvl0[:, 1]).astype(np.int64), abs_err=lvl0[:, 2], n_depth=n_depth,
                     median_depth=stats[:, 1], frame_std=stats[:, 2], iterations=iters, H=H0)
 
 
-def _native_system(lv, T: np.ndarray, ab: np.ndarray, params: TrackingParams) -> np.ndarray:
-    """The Gauss-Newton system H of eq. (5) at T (B,4,4), ab (B,2) on a native level (fe_track_level; the system of
-    photometric.normal_equations) -> (B,8,8); NaN where T or ab is not finite."""
-    finite = np.isfinite(T).all((-1, -2)) & np.isfinite(ab).all(-1)
-    T_ok = np.where(finite[:, None, None], T, np.eye(4))
-    ab_ok = np.where(finite[:, None], ab, np.array([1.0, 0.0]))
-    out = native.track_level(lv.X, lv.I_kf, lv.W, lv.ok, lv.I_stack, lv.cam, T_ok, ab_ok, params.min_z,
-                             params.huber_delta, True)
-    n = out[:, 48] if params.normalisation == Normalisation.DEPTH else out[:, 45]
-    H = native.symmetric_9x9(out[:, :45])[:, :8, :8] * (params.huber_delta / np.maximum(n, 1.0))[:, None, None]
+def _native_system(sums: np.ndarray, params: TrackingParams) -> np.ndarray:
+    """The Gauss-Newton system H of eq. (5) (the system of photometric.normal_equations) from fe_align's sums at
+    its estimate, level 0 (B,50) -> (B,8,8); NaN where they are (an element that could not be aligned)."""
+    n = sums[:, 48] if params.normalisation == Normalisation.DEPTH else sums[:, 45]
+    H = native.symmetric_9x9(sums[:, :45])[:, :8, :8] * (params.huber_delta / np.maximum(n, 1.0))[:, None, None]
     H[:, 6, 6] += 2.0 * params.w_affine
     H[:, 7, 7] += 2.0 * params.w_affine
-    H[~finite] = np.nan
     return H
 
 

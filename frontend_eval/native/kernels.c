@@ -867,6 +867,7 @@ typedef struct {
     double *T_out, *ab_out, *stats; /* (B, 16), (B, 2), (B, 4): cost, |V|, sum W|r| / |V|, cost of the start */
     int64_t *iters_out;
     int *sel_out;
+    double *sums_out; /* (B, NSUMS): the sums at the returned pose at level 0, normal equations included */
     int next; /* next element to claim */
     int failed; /* a buffer could not be allocated */
 } align_args;
@@ -1026,13 +1027,24 @@ static void mat4_mul(const double *X, const double *Y, double *Z)
 }
 
 /* solver.align_level for one element at level l: T (16), ab (2), S (NSUMS, the sums at T, ab) updated in place; returns
-   the cost at the returned state and adds the iterations used to *iters. */
+   the cost at the returned state and adds the iterations used to *iters. With T_start (and check_levels), the level
+   first goes back to the pyramid's start pose where that is cheaper here (solver._checked_start: the start's pose
+   with the a, b so far), which costs one evaluation more. */
 static double align_element_level(const align_args *A, int l, int b, int active, double *T, double *ab, double *S,
-                                  double *rows, int64_t *iters)
+                                  double *rows, int64_t *iters, const double *T_start)
 {
     const fe_align_params *P = &A->prm;
     eval_element(A, l, b, T, ab, 1, rows, S);
     double cost = cost_of(S, ab, P);
+    if (T_start && P->check_levels) {
+        double S_start[NSUMS];
+        eval_element(A, l, b, T_start, ab, 0, rows, S_start);
+        if (cost_of(S_start, ab, P) < cost) {
+            memcpy(T, T_start, 16 * sizeof(double));
+            eval_element(A, l, b, T, ab, 1, rows, S);
+            cost = cost_of(S, ab, P);
+        }
+    }
     const int n_iter = A->levels[l].n_iter;
     if (!(active && S[45] > 0.0) || n_iter == 0)
         return cost;
@@ -1076,23 +1088,9 @@ static double align_element_level(const align_args *A, int l, int b, int active,
     return cost;
 }
 
-/* The start of level l below the coarsest (solver._checked_start): the coarser levels' pose T, or where level l's
-   cost is lower at the pyramid's start pose T_in (with the a, b estimated so far), that pose. */
-static void checked_start(const align_args *A, int l, int b, double *T, const double *ab, const double *T_in,
-                          double *rows)
-{
-    if (!A->prm.check_levels)
-        return;
-    double S[NSUMS], S_in[NSUMS];
-    eval_element(A, l, b, T, ab, 0, rows, S);
-    eval_element(A, l, b, T_in, ab, 0, rows, S_in);
-    if (cost_of(S_in, ab, &A->prm) < cost_of(S, ab, &A->prm))
-        memcpy(T, T_in, 16 * sizeof(double));
-}
-
 /* track()'s alignment of element b: the C starts on the coarsest n_multi levels, the start of lowest cost there
    (np.argmin: the first minimum, a NaN wins) on the finer levels, each level below the coarsest checked against
-   the start (checked_start); then the cost of the chosen start at level 0. */
+   the start (align_element_level's T_start); then the cost of the chosen start at level 0. */
 static void align_element(align_args *A, int b, double *rows)
 {
     const int B = A->B, C = A->C, L = A->L;
@@ -1108,11 +1106,9 @@ static void align_element(align_args *A, int b, double *rows)
             memcpy(Tc, A->T0 + 16 * ((size_t)c * B + b), sizeof Tc);
             memcpy(abc, A->ab0 + 2 * ((size_t)c * B + b), sizeof abc);
             const int act = A->active[(size_t)c * B + b];
-            for (int k = 0; k < n_multi && k < L; ++k) {
-                if (k > 0)
-                    checked_start(A, L - 1 - k, b, Tc, abc, A->T0 + 16 * ((size_t)c * B + b), rows);
-                cost = align_element_level(A, L - 1 - k, b, act, Tc, abc, S, rows, &iters);
-            }
+            const double *start = A->T0 + 16 * ((size_t)c * B + b);
+            for (int k = 0; k < n_multi && k < L; ++k)
+                cost = align_element_level(A, L - 1 - k, b, act, Tc, abc, S, rows, &iters, k > 0 ? start : NULL);
             if (!act)
                 cost = INFINITY;
             const int better = !have || (!isnan(best) && (isnan(cost) || cost < best));
@@ -1131,17 +1127,16 @@ static void align_element(align_args *A, int b, double *rows)
     const int act = A->active[(size_t)sel * B + b];
     double cost = INFINITY;
     int ran0 = 0;
+    const double *start = A->T0 + 16 * ((size_t)sel * B + b);
     for (int l = L - 1 - n_multi; l >= 0; --l) {
-        if (l < L - 1)
-            checked_start(A, l, b, T, ab, A->T0 + 16 * ((size_t)sel * B + b), rows);
-        cost = align_element_level(A, l, b, act, T, ab, S, rows, &iters);
+        cost = align_element_level(A, l, b, act, T, ab, S, rows, &iters, l < L - 1 ? start : NULL);
         ran0 = l == 0;
     }
     /* the final cost as track() reports it: at the float32 pose and a, b (the kernel rounds T and ab to float, so
        S, the sums of the last accepted step at level 0, is already at that pose) */
     const double abf[2] = {(double)(float)ab[0], (double)(float)ab[1]};
     if (!ran0) /* level 0 was a multistart level: S holds the last start's sums, not the chosen one's */
-        eval_element(A, 0, b, T, ab, 0, rows, S);
+        eval_element(A, 0, b, T, ab, 1, rows, S);
     (void)cost;
     double *st = A->stats + 4 * (size_t)b;
     st[0] = cost_of(S, abf, &A->prm);
@@ -1155,6 +1150,7 @@ static void align_element(align_args *A, int b, double *rows)
     memcpy(A->ab_out + 2 * (size_t)b, ab, sizeof ab);
     A->iters_out[b] = iters;
     A->sel_out[b] = sel;
+    memcpy(A->sums_out + (size_t)NSUMS * b, S, sizeof S);
 }
 
 static void *align_thread(void *p)
@@ -1182,9 +1178,12 @@ static void *align_thread(void *p)
    others). */
 int fe_align(int B, int C, int L, const fe_align_level *levels, const double *T0, const double *ab0,
              const unsigned char *active, const fe_align_params *params, int nthreads, double *T_out,
-             double *ab_out, double *stats, int64_t *iters_out, int *sel_out)
+             double *ab_out, double *stats, int64_t *iters_out, int *sel_out, double *sums_out)
 {
-    align_args A = {B, C, L, levels, T0, ab0, active, *params, T_out, ab_out, stats, iters_out, sel_out, 0, 0};
+    align_args A = {B, C, L, levels, T0, ab0, active, *params, T_out, ab_out, stats, iters_out, sel_out, sums_out,
+                    0, 0};
+    for (size_t k = 0; k < (size_t)NSUMS * B; ++k)
+        sums_out[k] = NAN;
     for (size_t k = 0; k < (size_t)16 * B; ++k)
         T_out[k] = NAN;
     for (size_t k = 0; k < (size_t)2 * B; ++k)

@@ -57,10 +57,11 @@ typedef struct {
 /* The whole coarse-to-fine Gauss-Newton / LM alignment of B pairs (tracking.track with frontend.solver's
    align_pyramid and align_level): levels (L,); T0 (C,B,4,4), ab0 (C,B,2) the starts (finite), active (C,B).
    Out: T_out (B,4,4), ab_out (B,2), stats (B,4) (cost, |V|, sum W|r| / |V| at level 0, the chosen start's cost
-   there), iters_out (B,) iterations, sel_out (B,) the chosen start. -1: no thread could allocate its buffer. */
+   there), iters_out (B,) iterations, sel_out (B,) the chosen start, sums_out (B,50) fe_track_level's sums at
+   T_out at level 0 with the normal equations. -1: no thread could allocate its buffer. */
 int fe_align(int B, int C, int L, const fe_align_level *levels, const double *T0, const double *ab0,
              const unsigned char *active, const fe_align_params *params, int nthreads, double *T_out,
-             double *ab_out, double *stats, int64_t *iters_out, int *sel_out);
+             double *ab_out, double *stats, int64_t *iters_out, int *sel_out, double *sums_out);
 
 /* One level of the alignment pyramid as fe_pyramid fills it (levels finest first; all (B, ...) float32). Inputs:
    I_f, I_kf (level 0: the caller's images; coarser levels: filled here), mu, Wt, ok (filled here at every level).

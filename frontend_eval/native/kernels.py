@@ -77,7 +77,8 @@ def align(levels, T0: np.ndarray, ab0: np.ndarray, active: np.ndarray, n_iter, n
     by_depth: eq. (5)'s data term normalised by |D| with the pixels that left V at huber(δ) (else by |V|);
     check_levels: each level below the coarsest starts from the start's pose where that is cheaper there.
     -> (T (B,4,4), ab (B,2), stats (B,4): cost, |V|, Σ W|r|/|V| at level 0 and the chosen start's cost there,
-    iterations (B,) int64, chosen start (B,) int64), numpy."""
+    iterations (B,) int64, chosen start (B,) int64, sums (B,50): track_level's sums at T at level 0 with the normal
+    equations), numpy."""
     F, L_ = _api()
     C, B = T0.shape[:2]
     keep, lv_c = [], []  # keep: the tensors the level structs point into, alive until the call returns
@@ -96,13 +97,14 @@ def align(levels, T0: np.ndarray, ab0: np.ndarray, active: np.ndarray, n_iter, n
     act = np.ascontiguousarray(active, dtype=np.uint8)
     T, ab, stats = np.empty((B, 4, 4)), np.empty((B, 2)), np.empty((B, 4))
     iters, sel = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int32)
+    sums = np.empty((B, 50))
     n_pix = lv_c[0]["H"] * lv_c[0]["W"] * B
     rc = L_.fe_align(B, C, len(lv_c), levels_c, _a(F, T0c), _a(F, ab0c), _a(F, act, "unsigned char[]"), prm,
                      _n_threads(n_pix, min_pixels_per_thread, B), _a(F, T), _a(F, ab), _a(F, stats),
-                     _a(F, iters, "int64_t[]"), _a(F, sel, "int[]"))
+                     _a(F, iters, "int64_t[]"), _a(F, sel, "int[]"), _a(F, sums))
     if rc != 0:
         raise MemoryError("fe_align: could not allocate a row buffer")
-    return T, ab, stats, iters, sel.astype(np.int64)
+    return T, ab, stats, iters, sel.astype(np.int64), sums
 
 
 def depth_search(I_kf, I_f, mu, sigma, ab: np.ndarray, Mg: np.ndarray, ktg: np.ndarray, Mp: np.ndarray,

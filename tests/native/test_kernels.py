@@ -170,6 +170,8 @@ def test_track_matches_torch(pair, solver, multistart):
     torch.testing.assert_close(nat.b, ref.b, atol=1e-4, rtol=0)
     assert (nat.n_valid - ref.n_valid).abs().max() <= 0.001 * ref.n_valid.min()
     torch.testing.assert_close(nat.cost, ref.cost, rtol=1e-3, atol=0)
+    # the health signal from fe_align's final sums against photometric.normal_equations at the torch estimate
+    torch.testing.assert_close(nat.translation_condition, ref.translation_condition, rtol=2e-2, atol=0)
     # and it recovers the true pose as well as the torch path does
     err = lambda r: (r.T_f_kf[:, :3, 3] - T[:, :3, 3]).norm(dim=-1)  # noqa: E731
     assert (err(nat) - err(ref)).abs().max() < 1e-4
