@@ -25,9 +25,9 @@ evaluation.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
-import dataclasses
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import NamedTuple
