@@ -127,9 +127,12 @@ def close_keyframes(st: BatchState, sel: Tensor, keep_maps: bool, on_keyframe, b
     keep_maps: keep its final μ, σ², inlier probability and prior in the map. on_keyframe(b, KeyframeMap): called
     with the maps filled; with it and without keep_maps, the maps are handed over instead of kept."""
     with_maps = keep_maps or on_keyframe is not None
-    shift = posterior_shift(st.depth.mu, st.prior_mu, st.prior.sigma2).cpu().numpy()
-    share = converged_share(st.depth.sigma2, st.prior_mu, st.prior.sigma2).cpu().numpy()
-    for b in map(int, torch.nonzero(sel).flatten()):
+    closing = torch.nonzero(sel).flatten()
+    idx = closing.to(st.prior_mu.device)
+    mu0, s0 = st.prior_mu.index_select(0, idx), st.prior.sigma2.index_select(0, idx)
+    shift = dict(zip(closing.tolist(), posterior_shift(st.depth.mu.index_select(0, idx), mu0, s0).tolist()))
+    share = dict(zip(closing.tolist(), converged_share(st.depth.sigma2.index_select(0, idx), mu0, s0).tolist()))
+    for b in map(int, closing):
         kfm = KeyframeMap(
             frame=st.kf_frame[b],
             index=int(st.windows[b][st.kf_frame[b]]),

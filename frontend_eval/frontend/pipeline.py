@@ -47,7 +47,7 @@ from .keyframes import close_keyframes, insert_keyframes, keyframe_depth_prior, 
 from .params import DepthSearchParams, FrontendParams, PosteriorParams
 from .pyramid import median_depth, valid_inverse_depth
 from .settings import Setting
-from .tracking import TrackingResult, constant_motion_guess, track
+from .tracking import DATA_FAILURES, TrackingResult, constant_motion_guess, track
 
 __all__ = ["SnippetResult", "run_snippets"]
 
@@ -139,18 +139,13 @@ def _extra_guesses(T_init: Tensor, mu: Tensor, history: bool, params: FrontendPa
     return torch.cat(parts) if parts else None
 
 
-#: Failures a second try from other starts cannot mend (the data, not the start, is at fault).
-_NOT_RETRIED = ("no pixel with valid keyframe inverse depth", "non-finite initial guess",
-                "current frame has no texture")
-
-
 def _retry_failed(res: TrackingResult, inputs: tuple, T_init: Tensor, T_last: Tensor, params: FrontendParams,
                   backend: Backend) -> TrackingResult:
     """Track the failed elements of ``res`` once more (DSO's recovery: try more starts before giving a frame up):
     from the guess T_init, the last pose T_last (zero motion) and the guess turned by each retry angle about each
     axis, chosen over the two coarsest levels, from a = 1, b = 0. inputs: (I_f, I_kf, μ, K, weights or None), all
     (B, ...). Where the retry succeeds its result replaces the failure (iterations add up) -> TrackingResult."""
-    redo = [b for b, r in enumerate(res.reasons) if r and not r.startswith(_NOT_RETRIED)]
+    redo = [b for b, r in enumerate(res.reasons) if r and not r.startswith(DATA_FAILURES)]
     if not redo or not params.retry_rotation_guesses_deg:
         return res
     dev = T_init.device

@@ -44,8 +44,14 @@ from .photometric import (abs_error, normal_equations, normaliser, photometric_o
 from .pyramid import Level, build_levels, median_depth, pyramid_cameras
 from .solver import align_pyramid
 
-__all__ = ["TrackingParams", "TrackingResult", "check_iterations", "constant_motion_guess", "photometric_cost",
-           "track"]
+__all__ = ["DATA_FAILURES", "TrackingParams", "TrackingResult", "check_iterations", "constant_motion_guess",
+           "photometric_cost", "track"]
+
+_NO_DEPTH = "no pixel with valid keyframe inverse depth"
+_NO_START = "non-finite initial guess"
+_NO_TEXTURE = "current frame has no texture"
+#: The failure reasons (their first words) that blame the data, not the start: another start cannot mend them.
+DATA_FAILURES = (_NO_DEPTH, _NO_START, _NO_TEXTURE)
 
 
 @dataclass
@@ -323,7 +329,7 @@ def _frame_failure(frame_std: float, gain: float, abs_err: float, params: Tracki
     """Failures that no cost test sees: a frame without texture, an affine gain that explains the image away, a
     pose that leaves the frame unexplained."""
     if frame_std < params.min_image_std:
-        return f"current frame has no texture (intensity std {frame_std:.4f} below {params.min_image_std:g})"
+        return f"{_NO_TEXTURE} (intensity std {frame_std:.4f} below {params.min_image_std:g})"
     if math.isfinite(gain) and not params.min_affine_gain <= gain <= params.max_affine_gain:
         return f"affine gain a = {gain:.3g} outside [{params.min_affine_gain:g}, {params.max_affine_gain:g}]"
     if abs_err > params.max_photometric_error:
@@ -336,9 +342,9 @@ def _failure_reason(*, n_depth, init_finite, finite, cost_finite, valid_ratio, c
                     rot_deg, params: TrackingParams) -> str:
     """The first failure that applies, '' when the estimate is usable."""
     if n_depth == 0:
-        return "no pixel with valid keyframe inverse depth"
+        return _NO_DEPTH
     if not init_finite:
-        return "non-finite initial guess"
+        return _NO_START
     if not finite:
         return "non-finite pose or affine parameters"
     if valid_ratio < params.min_valid_ratio:
