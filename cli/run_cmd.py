@@ -25,10 +25,12 @@ from .common import command_line, handle_errors, terminal_log
 @click.option("--methods", default=None,
               help="frontend and/or orb_short, comma-separated [default: frontend,orb_short; frontend for "
                    "--protocol sequence].")
-@click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
+@click.option("--predictor", "predictor_spec", default=None,
               help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
-                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module), "
-                   "constant:METRES (every pixel at one depth: the floor a prior must beat).")
+                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module, "
+                   "or a shipped network's name: network:kitti-small), constant:METRES (every pixel at one depth: "
+                   "the floor a prior must beat). [default: simulated where the frames have depth ground truth "
+                   "(the embedded and synth sets), network:kitti-small on a KITTI folder without it]")
 @click.option("--snippet-length", type=click.IntRange(min=2), default=None,
               help="Frames per snippet (default: the config's; 5 = KITTI protocol, 30 = ScanNet protocol).")
 @click.option("--protocol", type=click.Choice(Protocol.values()), default=Protocol.SNIPPETS.value, show_default=True,
@@ -91,12 +93,19 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
             raise ConfigError("--sequences needs --data (the embedded default runs its own sequences)")
         with terminal_log(logging.WARNING if quiet else logging.INFO):  # --quiet: not the rendering lines either
             sets = ensure_embedded()
+        predictor_spec = predictor_spec or "simulated"
         sources = [Source(str(sets["street"]), "kitti_odometry", cfg or load_config("synthetic"), predictor_spec,
                           label="street"),
                    Source(str(sets["room"]), "scannet", cfg or load_config("scannet"), predictor_spec, label="room")]
     else:
         size = None if cfg is None or cfg.dataset.height is None else (cfg.dataset.height, cfg.dataset.width)
         ds = open_dataset(root, kind=kind or (cfg.dataset.kind if cfg else None), size=size)
+        if predictor_spec is None:
+            predictor_spec = default_predictor(ds, seq_names)
+            if predictor_spec != "simulated":
+                click.echo(f"no --predictor given: {root} is a {ds.kind} folder without depth ground truth, so the "
+                           f"shipped network {predictor_spec} predicts the keyframes' inverse depth and outlier mask "
+                           f"(name another with --predictor)", err=True)
         sources = [Source(str(root), ds.kind, cfg or default_config_for(ds.kind), predictor_spec, seq_names,
                           label=Path(root).resolve().name)]
     keep_freed_memory_for_reuse()
@@ -106,6 +115,19 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
     click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
     n_failed = int(snip["failed"].sum())
     click.echo(f"{len(snip)} snippet results ({n_failed} failed) in {out_dir} ({n_run} batches run now)", err=True)
+
+
+def default_predictor(ds, seq_names) -> str:
+    """The predictor ``run`` uses when none is named: ``simulated`` where the (first named) sequence has depth ground
+    truth, the shipped KITTI network on a KITTI folder without it, ``simulated`` otherwise (which then says what it
+    lacks)."""
+    from frontend_eval.models.registry import DEFAULT_KITTI
+
+    names = list(seq_names) or ds.sequence_names
+    first = ds.sequence(names[0]) if names else None
+    if first is not None and not first.has_depth and ds.kind in ("kitti_odometry", "kitti_raw"):
+        return f"network:{DEFAULT_KITTI}"
+    return "simulated"
 
 
 @click.command()

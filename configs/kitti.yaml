@@ -91,9 +91,13 @@ predictor:  # Error levels of the predictors that have any, and the network pred
     discontinuity_min_jump: 0.02  # and the least inverse-depth jump across it, 1/m
     empty_depth_m: 10.0  # depth given to a frame with no measurement at all, m
   network:  # Options of the network predictor.
-    semantic: null  # semantic checkpoint / TorchScript module (None: no class probabilities)
+    semantic: null  # semantic network: espnet-cityscapes (the shipped ESPNet), espnet:PATH, a semantic checkpoint or a TorchScript module (None: no class probabilities)
     batch_size: 8  # frames per batched forward pass, count
     device: null  # cpu, cuda or cuda:N (None: the command's --device)
+    semantic_height: 312  # ESPNet's input height (the colour image is resized to it, bilinear), px, multiple of 8
+    semantic_width: 1024  # ESPNet's input width (its logits are resized back, bilinear), px, multiple of 8
+    movable_inlier_prob: null  # q: inlier probability of a movable-class pixel, w' = w (1 - P_movable (1 - q)), prob. (None: off, the mask alone; needs a semantic network)
+    movable_classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]  # Cityscapes classes whose probabilities sum to P_movable, names
 evaluation:  # The snippet protocol.
   snippet_length: 5  # frames per snippet (KITTI odometry: 5, SfMLearner; ScanNet: 30), frames
   snippet_stride: null  # frames between snippet starts (None: 1 for L <= 5, else L, non-overlapping)
@@ -114,4 +118,11 @@ training:  # How `frontend-eval train` trains (the networks run at the dataset's
   rotation_scale: 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
   flip: true  # augment by mirroring windows left-right with probability 0.5 (cx mirrored too)
   seed: 0  # seeds the initial weights and the window order of every epoch
+  supervision: photometric  # photometric (view synthesis, Zhang & Leonard §III-B) or labels (per-frame inverse-depth labels: `train --labels`)
+  silog_lambda: 0.85  # labels: scale-invariant share of the log error (Eigen et al. 2014; 0 = log L2, 1 = fully scale-invariant)
+  unconfident_weight: 0.2  # labels: weight of label pixels with confidence <= 0.5 (interpolated fill)
+  mask_error_scale: 0.15  # labels: the mask learns W* = exp(-|log-depth error| / this), log units (~16 %)
+  augment: 0.0  # photometric augmentation strength (gain, gamma, noise, blur; 0 = off, 1 = full ranges)
   sample_frame: -1  # frame drawn in the per-epoch sample PNG (-1 = the middle frame of the first sequence)
+  workers: 0  # DataLoader worker processes building the batches (0 = in the training process); results do not depend on it, count
+  amp: true  # mixed precision on CUDA: bfloat16 autocast where the GPU has it (float32's exponent range, so no loss scaling), else float16 + GradScaler; losses in float32. Ignored on the CPU (float32, runs bit for bit reproducible)

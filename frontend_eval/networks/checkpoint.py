@@ -179,6 +179,10 @@ def build_dispnet(data: dict[str, Any]) -> DispNet:
     need = {"depth": {"disp", "mask"}, "semantic": {"logits"}}[data["model"]]
     if not need <= heads:
         raise DataError(path, f"a {data['model']} checkpoint needs heads {sorted(need)}, this one has {sorted(heads)}")
+    first = data["state_dict"].get("conv1.0.weight")
+    if first is not None and first.dim() == 4 and first.shape[1] != 3:
+        raise DataError(path, f"the network takes {first.shape[1]} input channels, but frames reach it as 3 (RGB; "
+                              "gray frames as 3 equal channels): use a network trained on 3-channel images")
     _load_state(net, data["state_dict"], path, "DispNet")
     return net.eval()
 

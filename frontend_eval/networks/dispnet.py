@@ -105,10 +105,10 @@ def _upsample2(x: Tensor, ref: Tensor) -> Tensor:
     return crop_like(F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False), ref)
 
 
-def check_input_size(x: Tensor) -> None:
-    """Raise ValueError unless x is (B, 3, H, W) with H, W positive multiples of 2^(N_SCALES-1) = 8."""
-    if x.dim() != 4 or x.shape[1] != 3:
-        raise ValueError(f"DispNet: expected a (B, 3, H, W) image batch, got shape {tuple(x.shape)}")
+def check_input_size(x: Tensor, channels: int = 3) -> None:
+    """Raise ValueError unless x is (B, channels, H, W) with H, W positive multiples of 2^(N_SCALES-1) = 8."""
+    if x.dim() != 4 or x.shape[1] != channels:
+        raise ValueError(f"DispNet: expected a (B, {channels}, H, W) image batch, got shape {tuple(x.shape)}")
     h, w = int(x.shape[2]), int(x.shape[3])
     m = 2 ** (N_SCALES - 1)
     if h < 1 or w < 1 or h % m or w % m:
@@ -155,6 +155,7 @@ class DispNet(nn.Module):
         alpha: float = DISP_ALPHA,
         beta: float = DISP_BETA,
         feedback: str | None = None,
+        in_channels: int = 3,
     ) -> None:
         super().__init__()
         width = float(width)
@@ -166,11 +167,14 @@ class DispNet(nn.Module):
         if self.feedback not in self.heads:
             raise ValueError(f"DispNet: feedback head {self.feedback!r} is not one of {list(self.heads)}")
         self.alpha, self.beta = float(alpha), float(beta)
+        if isinstance(in_channels, bool) or not isinstance(in_channels, int) or in_channels < 1:
+            raise ValueError(f"DispNet: in_channels must be a positive integer, got {in_channels!r}")
+        self.in_channels = in_channels
 
         enc = [scaled_width(c, width) for c in ENCODER_CHANNELS]
         dec = [scaled_width(c, width) for c in DECODER_CHANNELS]
         fb = self.heads[self.feedback]
-        c_in = 3
+        c_in = in_channels
         for s, (c, k) in enumerate(zip(enc, ENCODER_KERNELS), start=1):
             self.add_module(f"conv{s}", _downsample_conv(c_in, c, k))
             c_in = c
@@ -189,14 +193,18 @@ class DispNet(nn.Module):
     # -- configuration -------------------------------------------------------------------------------------------
     @property
     def config(self) -> dict[str, Any]:
-        """JSON-able constructor arguments: width, heads, alpha, beta, feedback."""
-        return {
+        """JSON-able constructor arguments: width, heads, alpha, beta, feedback (and in_channels when not 3, so the
+        configs of RGB networks stay what they were)."""
+        out = {
             "width": self.width,
             "heads": dict(self.heads),
             "alpha": self.alpha,
             "beta": self.beta,
             "feedback": self.feedback,
         }
+        if self.in_channels != 3:
+            out["in_channels"] = self.in_channels
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """Same as ``config``."""
@@ -205,7 +213,7 @@ class DispNet(nn.Module):
     @classmethod
     def from_config(cls, d: dict[str, Any]) -> DispNet:
         """A freshly initialised DispNet with the architecture described by ``config``."""
-        known = {"width", "heads", "alpha", "beta", "feedback"}
+        known = {"width", "heads", "alpha", "beta", "feedback", "in_channels"}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"DispNet.from_config: unknown keys {sorted(unknown)}")
@@ -227,7 +235,7 @@ class DispNet(nn.Module):
     def forward(self, x: Tensor) -> dict[str, Any]:
         """Per-head predictions: training {head: [4 scales, finest first]}, eval {head: (B, c, H, W)}."""
         if not torch.jit.is_tracing():  # checked in Python; a trace keeps its sizes symbolic
-            check_input_size(x)
+            check_input_size(x, self.in_channels)
         x = 2.0 * x - 1.0
         skips = [x]
         for s in range(1, 8):

@@ -46,6 +46,8 @@ ESPNET_MEAN_BGR = (72.3923111, 82.90893555, 73.15840149)
 ESPNET_STD_BGR = (45.3192215, 46.15289307, 44.91483307)
 CITYSCAPES_CLASSES = [*CITYSCAPES19, "none"]  # argmax 0..18 = Cityscapes trainIds, 19 = none of these
 ESPNET_CITYSCAPES = Path("models") / "espnet_cityscapes" / "espnet_p_2_q_8.pth"  # under ../shared
+#: sha256 of that state dict, and of its copy shipped in the package (``frontend_eval/models/espnet_cityscapes.pth``)
+ESPNET_CITYSCAPES_SHA256 = "343b0e77e8545d36113c4f3efbf1ee349256f25c97c9f9d5ddefe45f2f49763e"
 BN_EPS = 1e-3
 DILATIONS = (1, 2, 4, 8, 16)  # K = 5 branches, dilation 2^(k-1) (§3.1)
 
@@ -243,12 +245,21 @@ def espnet_input(rgb: np.ndarray | torch.Tensor) -> torch.Tensor:
     t = torch.as_tensor(np.asarray(rgb) if not isinstance(rgb, torch.Tensor) else rgb)
     if t.ndim != 3 or t.shape[2] != 3:
         raise ValueError(f"espnet_input expects an (H, W, 3) RGB image, got shape {tuple(t.shape)}")
-    x = t.to(torch.float32) if t.dtype == torch.uint8 else t.to(torch.float32) * 255.0
-    bgr = x.flip(-1)
-    mean = torch.tensor(ESPNET_MEAN_BGR, dtype=torch.float32)
-    std = torch.tensor(ESPNET_STD_BGR, dtype=torch.float32)
-    bgr = (bgr - mean) / std / 255.0
-    return bgr.permute(2, 0, 1).unsqueeze(0).contiguous()
+    x = t.to(torch.float32) / 255.0 if t.dtype == torch.uint8 else t.to(torch.float32)
+    return espnet_normalise(x.permute(2, 0, 1).unsqueeze(0)).contiguous()
+
+
+def espnet_normalise(rgb: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) float RGB in [0, 1] -> ESPNet input x = (255 rgb[BGR] - mean) / std / 255 (the README's, batched).
+
+    The same numbers as :func:`espnet_input`, on the tensor's device and for a whole batch.
+    """
+    if rgb.ndim != 4 or rgb.shape[1] != 3:
+        raise ValueError(f"espnet_normalise expects a (B, 3, H, W) RGB batch, got shape {tuple(rgb.shape)}")
+    bgr = rgb.to(torch.float32).flip(1) * 255.0
+    mean = torch.tensor(ESPNET_MEAN_BGR, dtype=torch.float32, device=rgb.device).view(1, 3, 1, 1)
+    std = torch.tensor(ESPNET_STD_BGR, dtype=torch.float32, device=rgb.device).view(1, 3, 1, 1)
+    return (bgr - mean) / std / 255.0
 
 
 def load_espnet_cityscapes(path: str | Path, p: int = 2, q: int = 8) -> ESPNet:

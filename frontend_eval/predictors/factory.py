@@ -61,6 +61,17 @@ def predictor_params(spec: str, config, device: str | None = None, network: dict
     return None
 
 
+def _network(arg: str, params: NetworkPredictorParams) -> NetworkPredictor:
+    """network:CKPT, where CKPT may name a shipped network (``models.registry``) instead of a file."""
+    from ..models.registry import is_model_name, resolve_shipped
+
+    if not is_model_name(arg):
+        return NetworkPredictor(arg, params)
+    predictor = NetworkPredictor(resolve_shipped(arg), params)
+    predictor.name = f"network:{arg}"
+    return predictor
+
+
 def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> Predictor:
     """The predictor a spec string names; with ``sequence`` it is checked against it up front (DataError early).
 
@@ -84,7 +95,7 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
     elif kind == PredictorKind.CONSTANT:
         predictor = ConstantDepthPredictor(parse_depth(arg.strip()))
     else:  # NetworkPredictor rejects an empty path itself
-        predictor = NetworkPredictor(arg.strip(), NetworkPredictorParams.from_any(params))
+        predictor = _network(arg.strip(), NetworkPredictorParams.from_any(params))
     if sequence is not None:
         predictor.check(sequence)
     return predictor

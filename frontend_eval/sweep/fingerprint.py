@@ -78,12 +78,19 @@ def predictor_fingerprint(spec: str, seq, network_params=None) -> dict | None:
                 "listing": hashlib.sha256(json.dumps(listing).encode()).hexdigest(),
                 "sampled": {name: _sha_file(folder / name) for name, _ in listing if name[:7] in wanted}}
     if kind == "network":
+        from ..models.registry import is_model_name, resolve_shipped
         from ..networks.checkpoint import resolve_checkpoint
+        from ..predictors.network import semantic_source
 
-        out = {"checkpoint": _sha_file(resolve_checkpoint(arg.strip()))}
+        arg = arg.strip()
+        out = {"checkpoint": _sha_file(resolve_shipped(arg) if is_model_name(arg) else resolve_checkpoint(arg))}
         semantic = getattr(network_params, "semantic", None)
         if semantic:
-            out["semantic"] = _sha_file(resolve_checkpoint(semantic))
+            what, path = semantic_source(semantic)
+            out["semantic"] = _sha_file(path if what == "espnet" else resolve_checkpoint(path))
+            for key in ("semantic_height", "semantic_width", "movable_inlier_prob", "movable_classes"):
+                value = getattr(network_params, key, None)
+                out[key] = list(value) if isinstance(value, tuple) else value
         return out
     return None
 

@@ -13,6 +13,7 @@ from ..networks.dispnet import DispNet
 from ..networks.losses import LossWeights, inverse_warp, photometric_loss, total_loss
 from ..networks.posenet import PoseNet, pose_vec_to_mat, stack_window
 from .params import TrainingParams
+from .precision import as_float32, full_precision, to_device
 from .windows import TrainingWindows
 
 __all__ = ["DepthTask"]
@@ -61,18 +62,31 @@ class DepthTask:
         self.pose.train(mode)
 
     # -- one step ------------------------------------------------------------------------------------------------
+    def make_batch(self, indices, flips=None) -> tuple[torch.Tensor, ...]:
+        """(target, source_1 .. source_{window-1}, K) CPU tensors of windows ``indices`` (mirrored where ``flips``):
+        a pure function of its arguments and ``self.data`` (DataLoader workers build it)."""
+        tgt, srcs, K = self.data.batch(indices, flips)
+        return (tgt, *srcs, K)
+
     def _batch(self, indices, flips=None):
         """The windows' (target, sources, K) on the task's device."""
-        tgt, srcs, K = self.data.batch(indices, flips)
-        return tgt.to(self.device), [s.to(self.device) for s in srcs], K.to(self.device)
+        tgt, *srcs, K = to_device(self.make_batch(indices, flips), self.device)
+        return tgt, srcs, K
 
-    def loss(self, indices, flips) -> tuple[torch.Tensor, dict[str, float]]:
-        """total_loss on the windows ``indices`` (mirrored where ``flips``): -> (loss, unweighted terms)."""
-        tgt, srcs, K = self._batch(indices, flips)
+    def loss_on(self, batch, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
+        """total_loss on a ``make_batch`` batch -> (loss, unweighted terms); the networks run under the loop's
+        autocast, the loss (view synthesis) in float32."""
+        tgt, *srcs, K = to_device(batch, self.device)
         out = self.depth(tgt)
         poses = self.pose(stack_window(tgt, srcs))
-        loss, parts = total_loss(tgt, srcs, out["disp"], out["mask"], poses, K, self.weights)
+        with full_precision(self.device):
+            loss, parts = total_loss(tgt, srcs, as_float32(out["disp"]), as_float32(out["mask"]),
+                                     as_float32(poses), K, self.weights)
         return loss, {"total": float(loss.detach()), **{k: float(v) for k, v in parts.items()}}
+
+    def loss(self, indices, flips=None, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
+        """total_loss on the windows ``indices`` (mirrored where ``flips``): loss_on(make_batch(indices, flips))."""
+        return self.loss_on(self.make_batch(indices, flips), step)
 
     # -- per-epoch evaluation and sample --------------------------------------------------------------------------
     @torch.no_grad()

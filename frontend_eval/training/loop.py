@@ -4,6 +4,26 @@ losses (``losses.csv``) and a PNG of a sample frame's predictions per epoch (``s
 
 Deterministic: the initial weights come from ``seed``, and epoch e's sample order and flips from
 ``numpy.random.default_rng([seed, e])``, so a run resumed after epoch k continues exactly as an uninterrupted one.
+On the CPU the numbers do not depend on ``training.workers`` or ``training.amp``.
+
+The task interface (DepthTask, SemanticTask, LabelledDepthTask; ``_make_task`` picks one) splits a step in two:
+
+- ``task.make_batch(indices, flips) -> tuple`` of CPU tensors for the samples ``indices`` (mirrored where
+  ``flips``): a pure function of its arguments and ``task.data`` (no randomness, no device, no network), because
+  with ``training.workers > 0`` DataLoader worker processes call it (forked on Linux; ``task.data`` pickles for a
+  spawned worker) and only the order of the batches may matter;
+- ``task.loss_on(batch, step: int) -> (loss, parts)``: moves ``batch`` to ``task.device`` (``precision.to_device``:
+  non-blocking from the pinned memory DataLoader gives on CUDA), runs the networks and returns the scalar loss tensor
+  and a dict of floats for losses.csv (``parts["total"]`` is the progress bar's). ``step`` is the optimiser step
+  about to be taken (0-based over the whole run): seed anything random in the step from it (and
+  ``params.seed``), never from a global generator. With AMP (``training.amp`` on CUDA) the loop calls it under
+  ``torch.autocast``: compute the loss in float32 inside ``precision.full_precision(self.device)`` on the network
+  outputs cast by ``precision.as_float32`` (see ``precision``);
+- ``task.loss(indices, flips, step=0)`` is ``loss_on(make_batch(indices, flips), step)``.
+
+With AMP the backward pass and the Adam step go through a ``torch.amp.GradScaler`` when the autocast type is float16
+(``precision.precision_for``; its state is saved in ``last.pt``). losses.csv records each epoch's ``seconds`` and
+``steps_per_second`` (steps over the wall time of the epoch's steps, batches included, evaluation not).
 """
 
 from __future__ import annotations
@@ -11,6 +31,7 @@ from __future__ import annotations
 import io
 import logging
 import math
+import multiprocessing
 import os
 import time
 from collections.abc import Sequence as Seq
@@ -29,7 +50,10 @@ from ..networks.checkpoint import LAST, load_checkpoint, save_checkpoint
 from ..runtime import resolve_device
 from .depth import DepthTask
 from .params import TrainingParams
+from .precision import precision_for
+from .labels import DepthLabelFrames
 from .semantic import SemanticTask
+from .supervised import LabelledDepthTask
 from .windows import LabelledFrames, TrainingWindows
 
 log = logging.getLogger(__name__)
@@ -39,7 +63,7 @@ __all__ = ["LOG_NAME", "TrainingDiverged", "TrainResult", "epoch_order", "train"
 LOG_NAME = "losses.csv"
 MODELS = ("depth", "semantic")
 #: Parameters that may differ between a run and its --resume (everything else must match).
-RESUMABLE = ("epochs", "sample_frame")
+RESUMABLE = ("epochs", "sample_frame", "workers", "amp")
 
 
 class TrainingDiverged(FrontendEvalError):
@@ -66,9 +90,83 @@ def epoch_order(n: int, steps: int, batch: int, seed: int, epoch: int, flip: boo
     return order.reshape(steps, batch), flips.reshape(steps, batch)
 
 
-def _make_task(model: str, sequences: Seq[Sequence], params: TrainingParams, device: torch.device):
+class _Raised:
+    """A FrontendEvalError a DataLoader worker met in ``make_batch``, re-raised as itself in the training process
+    (DataLoader would turn a DataError into a RuntimeError)."""
+
+    def __init__(self, error: Exception):
+        self.error = error
+
+
+class _EpochBatches(torch.utils.data.Dataset):
+    """Map-style dataset of one epoch: item k is ``make_batch(order[k], flips[k])``."""
+
+    def __init__(self, make_batch, order: np.ndarray, flips: np.ndarray):
+        self.make_batch, self.order, self.flips = make_batch, order, flips
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def __getitem__(self, k: int):
+        try:
+            return self.make_batch(self.order[k], self.flips[k])
+        except FrontendEvalError as e:
+            return _Raised(e)
+
+
+def _as_is(batch):
+    """DataLoader's collate_fn with batch_size=None: the task's batch as it built it (a tuple stays a tuple)."""
+    return batch
+
+
+def _seed_worker(worker_id: int) -> None:
+    """Seed numpy's and random's global generators in a worker from its torch seed (set by DataLoader from the
+    loader's own generator): batches are pure, but a stray draw would then still repeat from run to run."""
+    import random
+
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+#: How workers start: fork where the OS has it (no pickling of the task, no re-import of torch per epoch; the
+#: workers only build CPU tensors from numpy arrays, so neither CUDA nor the parent's OpenMP threads are used in
+#: them, and DataLoader sets their torch threads to 1), else the platform's default (spawn: task.data pickles).
+_WORKER_CONTEXT = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+
+
+def _epoch_batches(task, order: np.ndarray, flips: np.ndarray, params: TrainingParams, device: torch.device,
+                   epoch: int):
+    """The epoch's batches, in order: built here (workers = 0) or by a DataLoader's worker processes, pinned on
+    CUDA. The loader draws its workers' seeds from a generator of its own, not torch's global one."""
+    if params.workers == 0:
+        for k in range(len(order)):
+            yield task.make_batch(order[k], flips[k])
+        return
+    loader = torch.utils.data.DataLoader(
+        _EpochBatches(task.make_batch, order, flips), batch_size=None, shuffle=False, num_workers=params.workers,
+        collate_fn=_as_is, pin_memory=device.type == "cuda", worker_init_fn=_seed_worker,
+        generator=torch.Generator().manual_seed(int(params.seed) * 1_000_003 + int(epoch)),
+        multiprocessing_context=_WORKER_CONTEXT)
+    it = iter(loader)
+    try:
+        for batch in it:
+            if isinstance(batch, _Raised):
+                raise batch.error
+            yield tuple(batch)
+    finally:
+        it._shutdown_workers()  # now, not when the iterator is collected (an error, a diverged loss)
+
+
+def _make_task(model: str, sequences: Seq[Sequence], params: TrainingParams, device: torch.device, labels=None):
     """The data (windows / labelled frames, DataError when unusable) and the task, weights seeded by params.seed."""
-    if model == "depth":
+    if model == "depth" and params.supervision == "labels":
+        if labels is None:
+            raise ConfigError("training.supervision is 'labels' but no depth labels were given (train --labels DIR "
+                              "or --labels ground-truth)")
+        data = DepthLabelFrames(sequences, labels)
+        task_cls = LabelledDepthTask
+    elif model == "depth":
         data = TrainingWindows(sequences, params.window, params.window_stride)
         task_cls = DepthTask
     elif model == "semantic":
@@ -122,7 +220,7 @@ def _read_log(out_dir: Path, upto_epoch: int) -> list[dict]:
 def _sample_index(task, params: TrainingParams) -> int:
     """The sample's window / frame index: the one whose target is params.sample_frame of the first sequence,
     else the middle one of the first sequence."""
-    if task.model == "depth":
+    if hasattr(task.data, "windows"):
         items = [(w.sequence, w.target) for w in task.data.windows]
     else:
         items = list(task.data.frames)
@@ -159,9 +257,10 @@ def _write_sample(task, index: int, path: Path, title: str) -> None:
 
 
 def _start(model: str, task, params: TrainingParams, optimizer, out_dir: Path, resume: bool,
-           init: str | Path | None) -> tuple[int, int, list[dict], dict | None]:
+           init: str | Path | None, scaler=None) -> tuple[int, int, list[dict], dict | None]:
     """Where ``train`` starts: (epochs done, steps done, losses.csv rows so far, the ``init`` record); loads the
-    weights (and optimiser state) of the run to resume from ``last.pt`` or the ``init`` checkpoint into ``task``."""
+    weights (and optimiser and GradScaler state) of the run to resume from ``last.pt`` or the ``init`` checkpoint
+    into ``task``."""
     size = task.data.size
     last = out_dir / LAST
     start_epoch, step, rows = 0, 0, []
@@ -183,6 +282,8 @@ def _start(model: str, task, params: TrainingParams, optimizer, out_dir: Path, r
         task.load(saved)
         if "optimizer" in saved:
             optimizer.load_state_dict(saved["optimizer"])
+        if scaler is not None and scaler.is_enabled() and saved.get("scaler"):
+            scaler.load_state_dict(saved["scaler"])
         start_epoch, step = int(saved["epoch"]), int(saved["step"])
         rows = _read_log(out_dir, start_epoch)
         log.info("resuming %s after epoch %s (step %s)", last, start_epoch, step)
@@ -209,6 +310,7 @@ def train(
     init: str | Path | None = None,
     progress: bool = True,
     data_info: dict | None = None,
+    labels=None,
 ) -> TrainResult:
     """Train the ``model`` ("depth": self-supervised DispNet + mask with PoseNet; "semantic": supervised DispNet)
     on ``sequences`` for ``params.epochs`` epochs into ``out_dir`` (module doc: files, determinism).
@@ -217,20 +319,25 @@ def train(
     starts from, as the paper fine-tunes from pretrained depth weights; the optimiser starts afresh and epochs count
     from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start."""
     from tqdm import tqdm
+    # ``labels``: the DepthLabels (``training.labels``) a ``supervision: labels`` depth run learns from.
 
     out_dir = Path(out_dir)
     dev = resolve_device(device)
-    task = _make_task(model, sequences, params, dev)
+    task = _make_task(model, sequences, params, dev, labels)
     size = task.data.size
     optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
+    precision = precision_for(dev, params.amp)
+    scaler = precision.scaler()
+    if precision.dtype is not None:
+        log.info("mixed precision on %s: %s", dev, precision.name)
     last = out_dir / LAST
-    start_epoch, step, rows, init_info = _start(model, task, params, optimizer, out_dir, resume, init)
+    start_epoch, step, rows, init_info = _start(model, task, params, optimizer, out_dir, resume, init, scaler)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     n = len(task.data)
     steps = params.steps_per_epoch or math.ceil(n / params.batch_size)
     sample = _sample_index(task, params)
-    info = {"samples": n, "kind": "windows" if model == "depth" else "labelled frames", **(data_info or {})}
+    info = {"samples": n, "kind": "windows" if hasattr(task.data, "windows") else "labelled frames", **(data_info or {})}
     task.train(True)
     for epoch in range(start_epoch, params.epochs):
         t0 = time.perf_counter()
@@ -238,30 +345,40 @@ def train(
         sums: dict[str, float] = {}
         bar = tqdm(range(steps), desc=f"{model} epoch {epoch + 1}/{params.epochs}", unit="step", disable=not progress,
                    dynamic_ncols=True, leave=False)
-        for k in bar:
-            loss, parts = task.loss(order[k], flips[k])
-            if not torch.isfinite(loss):
-                raise TrainingDiverged(f"{out_dir}: the {model} loss became {float(loss)} at epoch {epoch + 1}, "
-                                       f"step {k + 1}; the last good checkpoint is "
-                                       f"{last if last.is_file() else 'none'} (lower training.learning_rate)")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            step += 1
-            for key, v in parts.items():
-                sums[key] = sums.get(key, 0.0) + v
-            bar.set_postfix(loss=f"{parts['total']:.4f}")
-        bar.close()
+        batches = _epoch_batches(task, order, flips, params, dev, epoch)
+        try:
+            for k, batch in zip(bar, batches):
+                with precision.autocast():
+                    loss, parts = task.loss_on(batch, step)
+                if not torch.isfinite(loss):
+                    raise TrainingDiverged(f"{out_dir}: the {model} loss became {float(loss)} at epoch {epoch + 1}, "
+                                           f"step {k + 1}; the last good checkpoint is "
+                                           f"{last if last.is_file() else 'none'} (lower training.learning_rate)")
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.step(optimizer)
+                scaler.update()
+                step += 1
+                for key, v in parts.items():
+                    sums[key] = sums.get(key, 0.0) + v
+                bar.set_postfix(loss=f"{parts['total']:.4f}")
+        finally:
+            batches.close()
+            bar.close()
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
         seconds = time.perf_counter() - t0
-        row = {"epoch": epoch + 1, "step": step, "seconds": round(seconds, 3), "learning_rate": params.learning_rate}
+        row = {"epoch": epoch + 1, "step": step, "seconds": round(seconds, 3),
+               "steps_per_second": round(steps / seconds, 3), "learning_rate": params.learning_rate}
         row.update({key: v / steps for key, v in sums.items()})
         row.update(task.evaluate())
         rows.append(row)
         content = {"model": model, **task.checkpoint_content(), "resolution": [int(size[0]), int(size[1])],
-                   "epoch": epoch + 1, "step": step, "training": asdict(params), "data": info, "init": init_info,
-                   "frontend_eval_version": __version__}
+                   "epoch": epoch + 1, "step": step, "training": asdict(params), "precision": precision.name,
+                   "data": info, "init": init_info, "frontend_eval_version": __version__}
         save_checkpoint(out_dir / f"epoch_{epoch + 1:04d}.pt", content)
-        save_checkpoint(last, {**content, "optimizer": optimizer.state_dict()})
+        extra = {"scaler": scaler.state_dict()} if scaler.is_enabled() else {}
+        save_checkpoint(last, {**content, "optimizer": optimizer.state_dict(), **extra})
         buf = io.StringIO()
         pd.DataFrame(rows).to_csv(buf, index=False)
         atomic_write_text(out_dir / LOG_NAME, buf.getvalue())

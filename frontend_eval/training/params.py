@@ -15,6 +15,11 @@ def _positive(v) -> bool:
     return math.isfinite(v) and v > 0
 
 
+#: How the depth network learns: from view synthesis (the paper's self-supervision) or from per-frame inverse-depth
+#: labels (synthetic ground truth, or pseudo-labels such as the shared MVS priors).
+SUPERVISIONS = ("photometric", "labels")
+
+
 # TrainingParams' checks, (field, rejects(value), what it must be) in the order they run
 _RULES = (
     ("width", lambda v: not _positive(v), "> 0"),
@@ -30,6 +35,13 @@ _RULES = (
     ("ssim_weight", lambda v: not 0 <= v <= 1, "in [0, 1]"),
     ("translation_scale", lambda v: not _positive(v), "> 0"),
     ("rotation_scale", lambda v: not _positive(v), "> 0"),
+    ("supervision", lambda v: v not in SUPERVISIONS, "one of: " + ", ".join(SUPERVISIONS)),
+    ("silog_lambda", lambda v: not 0 <= v <= 1, "in [0, 1]"),
+    ("unconfident_weight", lambda v: not 0 <= v <= 1, "in [0, 1]"),
+    ("mask_error_scale", lambda v: not _positive(v), "> 0"),
+    ("augment", lambda v: not 0 <= v <= 1, "in [0, 1]"),
+    ("workers", lambda v: isinstance(v, bool) or not isinstance(v, int) or v < 0, "an integer >= 0"),
+    ("amp", lambda v: not isinstance(v, bool), "true or false"),
 )
 
 
@@ -55,7 +67,19 @@ class TrainingParams:
     rotation_scale: float = 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
     flip: bool = True  # augment by mirroring windows left-right with probability 0.5 (cx mirrored too)
     seed: int = 0  # seeds the initial weights and the window order of every epoch
+    supervision: str = "photometric"  # photometric (view synthesis, Zhang & Leonard §III-B) or labels (per-frame
+    #                                   inverse-depth labels: `train --labels`)
+    silog_lambda: float = 0.85  # labels: scale-invariant share of the log error (Eigen et al. 2014; 0 = log L2,
+    #                             1 = fully scale-invariant)
+    unconfident_weight: float = 0.2  # labels: weight of label pixels with confidence <= 0.5 (interpolated fill)
+    mask_error_scale: float = 0.15  # labels: the mask learns W* = exp(-|log-depth error| / this), log units (~16 %)
+    augment: float = 0.0  # photometric augmentation strength (gain, gamma, noise, blur; 0 = off, 1 = full ranges)
     sample_frame: int = -1  # frame drawn in the per-epoch sample PNG (-1 = the middle frame of the first sequence)
+    workers: int = 0  # DataLoader worker processes building the batches (0 = in the training process); results do
+    #                   not depend on it, count
+    amp: bool = True  # mixed precision on CUDA: bfloat16 autocast where the GPU has it (float32's exponent range,
+    #                   so no loss scaling), else float16 + GradScaler; losses in float32. Ignored on the CPU
+    #                   (float32, runs bit for bit reproducible)
 
     def __post_init__(self) -> None:
         """Reject values the training loop cannot use, naming the key."""

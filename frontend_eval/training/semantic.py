@@ -11,6 +11,7 @@ from ..evaluation.segmentation import ConfusionMatrix
 from ..labels import IGNORE_LABEL
 from ..networks.dispnet import DispNet
 from .params import TrainingParams
+from .precision import as_float32, full_precision, to_device
 from .windows import LabelledFrames
 
 __all__ = ["SemanticTask", "multiscale_cross_entropy"]
@@ -62,21 +63,28 @@ class SemanticTask:
     def train(self, mode: bool = True) -> None:
         self.net.train(mode)
 
-    def _batch(self, indices, flips=None):
-        """The frames' (images, labels) on the task's device."""
-        img, lab = self.data.batch(indices, flips)
-        return img.to(self.device), lab.to(self.device)
+    def make_batch(self, indices, flips=None) -> tuple[torch.Tensor, ...]:
+        """(images, labels) CPU tensors of frames ``indices`` (mirrored where ``flips``): a pure function of its
+        arguments and ``self.data`` (DataLoader workers build it)."""
+        return tuple(self.data.batch(indices, flips))
 
-    def loss(self, indices, flips) -> tuple[torch.Tensor, dict[str, float]]:
-        """Multi-scale cross-entropy on frames ``indices``: -> (loss, {total, cross_entropy, pixel_accuracy})."""
-        img, lab = self._batch(indices, flips)
+    def loss_on(self, batch, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
+        """Multi-scale cross-entropy on a ``make_batch`` batch: -> (loss, {total, cross_entropy, pixel_accuracy});
+        the network runs under the loop's autocast, the loss in float32."""
+        img, lab = to_device(batch, self.device)
         logits = self.net(img)["logits"]
-        loss = multiscale_cross_entropy(logits, lab)
+        with full_precision(self.device):
+            logits = as_float32(logits)
+            loss = multiscale_cross_entropy(logits, lab)
         with torch.no_grad():
             keep = lab != IGNORE_LABEL
             acc = float((logits[0].argmax(1) == lab)[keep].float().mean()) if keep.any() else float("nan")
         v = float(loss.detach())
         return loss, {"total": v, "cross_entropy": v, "pixel_accuracy": acc}
+
+    def loss(self, indices, flips=None, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
+        """Multi-scale cross-entropy on frames ``indices``: loss_on(make_batch(indices, flips), step)."""
+        return self.loss_on(self.make_batch(indices, flips), step)
 
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:

@@ -41,11 +41,20 @@ def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
 
 
 class FrameCache:
-    """Colour images (and labels) of training frames, least recently used out after ``capacity`` frames."""
+    """Colour images (and labels) of training frames, least recently used out after ``capacity`` frames.
+
+    Pickles without its cached frames (a DataLoader worker started by spawn reads its own)."""
 
     def __init__(self, sequences: Seq[Sequence], capacity: int = 1024):
         self.sequences = list(sequences)
-        self.get = functools.lru_cache(maxsize=int(capacity))(self._read)
+        self.capacity = int(capacity)
+        self.get = functools.lru_cache(maxsize=self.capacity)(self._read)
+
+    def __getstate__(self) -> dict:
+        return {"sequences": self.sequences, "capacity": self.capacity}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["sequences"], state["capacity"])
 
     def _read(self, si: int, fi: int):
         """The Frame ``fi`` of sequence ``si``, from disk (``get`` is its cached form)."""

@@ -1,0 +1,219 @@
+"""Issue 16's experiments: train the depth + mask network variants on real KITTI frames, run the front-end with each on
+frames none of them trained on, and write results/cnn/real (tables, per-snippet CSVs, figures).
+
+    python scripts/cnn/real.py [--shared ../shared] [--work ~/.cache/frontend-eval/cnn-real] [--out results/cnn/real]
+                               [--variants a,b] [--shipped]
+
+Held out: KITTI 07 frames 100-159 (every 5-frame snippet starting at frame >= 100: 56 snippets) and all of turn_51
+(``kitti_odometry_sample``, 47 snippets); the variants train on 07 frames 0-99 only (pseudo-labels: the shared MVS
+prior of those frames) and, where named, on synthetic streets (``synth``, exact depth). ``--shipped`` also runs the
+shipped ``network:kitti-small`` (float16), the model the tables report first. orb_short, the constant-depth floor and
+the MVS prior are read from results/real's per-snippet CSVs (the same code, the same snippets).
+Run it alone on the machine: trainings take ~8 min each on 2 cores, each evaluation ~2 min.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+import yaml  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "scripts" / "real"))
+from experiments import md, run, snippets, summary  # noqa: E402
+
+SETTINGS = ("full", "om_dw", "pu_dw", "om_pu", "none")
+SHIPPED_ESPNET = "kitti-small + ESPNet movable-class prior"
+MOVABLE_Q = 0.3  # inlier probability of a movable-class pixel in that variant
+HELD_OUT_START = 100  # 07 frames >= this are never trained on
+CONFIG = ROOT / "scripts" / "cnn" / "train_kitti_labels.yaml"
+CONFIG_SYNTH = ROOT / "scripts" / "cnn" / "train_synthetic_labels.yaml"
+CONFIG_NOAUG = ROOT / "scripts" / "cnn" / "train_kitti_labels_noaug.yaml"
+
+
+def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
+    """Each variant's `frontend-eval train` argument lists, in order (a later stage starts from the one before)."""
+    k07, k51 = shared / "data" / "kitti_odometry_07", shared / "data" / "kitti_odometry_sample"
+    mvs07 = ["--data", str(k07), "--frames", f"0:{HELD_OUT_START}", "--labels",
+             str(k07 / "predictions" / "mvs_gt_poses")]
+    both = ["--data", str(k07), "--data", str(k51), "--frames", f"07=0:{HELD_OUT_START}",
+            "--labels", str(k07 / "predictions" / "mvs_gt_poses"),
+            "--labels", str(k51 / "predictions" / "mvs_gt_poses")]
+    synth = ["--data", str(work / "synth_train"), "--sequences", "street_s31,street_s32", "--labels", "ground-truth",
+             "--config", str(CONFIG_SYNTH)]
+    synth4 = ["--data", str(work / "synth_train"), "--labels", "ground-truth", "--config", str(CONFIG_SYNTH),
+              "--epochs", "15"]
+    return {
+        "mvs07": [[*mvs07, "--config", str(CONFIG)]],
+        "mvs07+turn51": [[*both, "--config", str(CONFIG)]],
+        "synthetic, then mvs07+turn51": [synth, [*both, "--config", str(CONFIG)]],
+        "synthetic x4 (1500 steps), then mvs07+turn51": [synth4, [*both, "--config", str(CONFIG)]],
+        "mvs07+turn51, no augmentation": [[*both, "--config", str(CONFIG_NOAUG)]],
+    }
+
+
+#: Variants that train on turn_51's pseudo-labels: their turn_51 numbers are on frames they trained on.
+TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", "synthetic x4 (1500 steps), then mvs07+turn51",
+                    "mvs07+turn51, no augmentation")
+
+
+def synth_data(work: Path) -> None:
+    """The synthetic training streets (seeds 31-34, 100 frames each, with traffic)."""
+    for seed in (31, 32, 33, 34):
+        if not (work / "synth_train" / "sequences" / f"street_s{seed}").is_dir():
+            subprocess.run(["frontend-eval", "synth", "--scene", "street", "--frames", "100", "--seed", str(seed),
+                            str(work / "synth_train")], check=True, stdout=subprocess.DEVNULL)
+
+
+def train_variant(name: str, plan: list[list[str]], work: Path) -> tuple[Path, float]:
+    """Train every stage of a variant (kept when done already): -> (last checkpoint folder, wall seconds in all)."""
+    slug = name.replace(", ", "_").replace(" ", "_")
+    prev, seconds = None, 0.0
+    for i, args in enumerate(plan):
+        out = work / f"ckpt_{slug}_{i}"
+        if not (out / "done.json").is_file():
+            cmd = ["frontend-eval", "train", *args, "--out", str(out), "--quiet", "--resume"]
+            if prev is not None:
+                cmd += ["--init", str(prev)]
+            print("$", " ".join(cmd), flush=True)
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True)
+            (out / "done.json").write_text(json.dumps({"wall_seconds": time.perf_counter() - t0}))
+        seconds += json.loads((out / "done.json").read_text())["wall_seconds"]
+        prev = out
+    return prev, seconds
+
+
+def espnet_config(work: Path, q: float) -> Path:
+    """The kitti preset with the shipped ESPNet as the semantic network and its movable-class prior at q."""
+    from frontend_eval.config import preset_yaml
+
+    data = yaml.safe_load(preset_yaml("kitti"))
+    data["predictor"]["network"].update(semantic="espnet-cityscapes", movable_inlier_prob=q)
+    path = work / f"espnet_q{q}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def evaluate(predictor: str, label: str, shared: Path, work: Path, settings=SETTINGS,
+             config: Path | None = None) -> pd.DataFrame:
+    """The settings with ``predictor`` on 07 (held-out snippets only) and turn_51, one row per snippet."""
+    slug = label.replace(", ", "_").replace(" ", "_")
+    parts = []
+    for seq, folder in (("07", "kitti_odometry_07"), ("turn_51", "kitti_odometry_sample")):
+        out = run(work / f"run_{slug}_{seq}", shared / "data" / folder, predictor, "frontend", ",".join(settings),
+                  config)
+        d = snippets(out, prior=label)
+        if seq == "07":
+            d = d[d.start >= HELD_OUT_START]
+        d["sequence"] = seq
+        parts.append(d)
+    return pd.concat(parts, ignore_index=True)
+
+
+def references() -> pd.DataFrame:
+    """orb_short, the MVS prior and the constant floor on the same snippets, from results/real."""
+    parts = []
+    for seq in ("07", "turn_51"):
+        d = pd.read_csv(ROOT / "results" / "real" / f"per_snippet_{seq}.csv", dtype={"reason": str},
+                        keep_default_na=False, na_values=[""])
+        if seq == "07":
+            d = d[d.start >= HELD_OUT_START]
+        d["sequence"] = seq
+        d.loc[d.method_setting == "orb_short", "prior"] = "orb_short"
+        d = d.drop_duplicates(["sequence", "start", "prior", "method_setting"])
+        parts.append(d)
+    return pd.concat(parts, ignore_index=True)
+
+
+def table_one(d: pd.DataFrame, seq: str) -> pd.DataFrame:
+    """Table I style: rows = prior / method_setting, mean ± std, median, failed over the sequence's snippets."""
+    s = summary(d[d.sequence == seq], ["prior", "method_setting"], "zhou_ate")
+    return s[["prior", "method_setting", "snippets", "failed", "mean", "std", "median", "max"]]
+
+
+def figure_along(d: pd.DataFrame, seq: str, shipped: str, path: Path) -> None:
+    """Per-snippet Zhou ATE along the sequence: the shipped network (five settings), orb_short, the MVS prior, the
+    constant floor; log scale, failed snippets as x."""
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    keep = d[(d.sequence == seq) & ((d.prior == shipped) | (d.method_setting.isin(["orb_short", "frontend/full"])))]
+    for (prior, ms), g in keep.groupby(["prior", "method_setting"], sort=False):
+        g = g.sort_values("start")
+        bold = ms in ("frontend/full", "orb_short")
+        line, = ax.plot(g.start, g.zhou_ate, label=f"{ms} ({prior})", lw=1.5 if bold else 0.8,
+                        ls="--" if prior.startswith("constant") else "-")
+        bad = g[g.failed.astype(bool)]
+        ax.plot(bad.start, bad.zhou_ate, "x", color=line.get_color())
+    ax.set_yscale("log")
+    ax.set_xlabel("snippet start frame")
+    ax.set_ylabel("Zhou ATE (m)")
+    ax.set_title(f"{seq}: per-snippet Zhou ATE, frames no network trained on")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
+    ap.add_argument("--work", default=str(Path.home() / ".cache" / "frontend-eval" / "cnn-real"))
+    ap.add_argument("--out", default=str(ROOT / "results" / "cnn" / "real"))
+    ap.add_argument("--variants", default=None, help="comma-separated variant names (default: all)")
+    ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
+    args = ap.parse_args()
+    shared, work, out = Path(args.shared), Path(args.work), Path(args.out)
+    work.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    synth_data(work)
+    plans = stages(shared, work)
+    names = [n.strip() for n in args.variants.split(";")] if args.variants else list(plans)
+    rows, walls = [], []
+    for name in names:
+        ckpt, seconds = train_variant(name, plans[name], work)
+        walls.append({"variant": name, "stages": len(plans[name]), "wall_seconds": round(seconds, 1),
+                      "checkpoint": str(ckpt)})
+        rows.append(evaluate(f"network:{ckpt}", name, shared, work))
+    shipped = "kitti-small (shipped, float16)"
+    if args.shipped:
+        rows.insert(0, evaluate("network:kitti-small", shipped, shared, work))
+        rows.append(evaluate("network:kitti-small", f"{SHIPPED_ESPNET} (q {MOVABLE_Q})", shared, work,
+                             ("full", "om_dw", "om_pu"), espnet_config(work, MOVABLE_Q)))
+    d = pd.concat([*rows, references()], ignore_index=True)
+    cols = ["sequence", "start", "prior", "method_setting", "zhou_ate", "sim3_ate", "failed", "reason", "valid_ratio",
+            "photometric_error", "posterior_shift", "seconds"]
+    d[cols].to_csv(out / "per_snippet.csv", index=False)
+    pd.DataFrame(walls).to_csv(out / "training_wall_time.csv", index=False)
+    report = ["# results/cnn/real (written by scripts/cnn/real.py)", "",
+              f"07: the snippets starting at frame >= {HELD_OUT_START}, frames no variant trained on. turn_51: every "
+              "snippet; only `mvs07` never trained on it (the column `trained_on`). Zhou ATE (m), 5-frame "
+              "snippets; failed snippets are counted, not averaged in. orb_short, the MVS prior and the constant "
+              "floor come from results/real on the same snippets.", ""]
+    for seq in ("07", "turn_51"):
+        t = table_one(d, seq)
+        if seq == "turn_51":
+            learned = t.prior.isin([*TRAINS_ON_TURN51, shipped]) | t.prior.str.startswith(SHIPPED_ESPNET)
+            t.insert(2, "trained_on", ["yes" if v else ("no" if p in plans else "") for v, p in
+                                       zip(learned, t.prior)])
+        t.to_csv(out / f"summary_{seq}.csv", index=False)
+        report += [f"## {seq}", "", md(t), ""]
+        if args.shipped:
+            figure_along(d, seq, shipped, out / f"ate_along_{seq}.png")
+    report += ["## Training wall time (2-core CPU)", "", md(pd.DataFrame(walls).drop(columns="checkpoint")), ""]
+    (out / "summary.md").write_text("\n".join(report))
+    print("\n".join(report))
+
+
+if __name__ == "__main__":
+    main()
