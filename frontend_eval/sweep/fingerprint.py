@@ -28,12 +28,10 @@ def _sha_array(a) -> str | None:
 
 
 def _sha_file(path: Path) -> str:
-    """SHA-256 of a file's bytes, read in 1 MiB blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """SHA-256 of a file's bytes (``models.registry.sha256_of``, which checks the shipped networks the same way)."""
+    from ..models.registry import sha256_of
+
+    return sha256_of(path)
 
 
 def sample_indices(n: int, k: int = SAMPLE_FRAMES) -> list[int]:

@@ -337,7 +337,8 @@ def train(
     n = len(task.data)
     steps = params.steps_per_epoch or math.ceil(n / params.batch_size)
     sample = _sample_index(task, params)
-    info = {"samples": n, "kind": "windows" if hasattr(task.data, "windows") else "labelled frames", **(data_info or {})}
+    kind = "windows" if hasattr(task.data, "windows") else "labelled frames"
+    info = {"samples": n, "kind": kind, **(data_info or {})}
     task.train(True)
     for epoch in range(start_epoch, params.epochs):
         t0 = time.perf_counter()

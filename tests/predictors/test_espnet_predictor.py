@@ -40,12 +40,8 @@ CITY_ROOT = SHARED / "data" / "kitti_unlabelled_city"
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Small convolutions run fastest on one thread (and stay fast on a busy 2-core machine); restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+def _one_thread(one_torch_thread):
+    """Small convolutions run fastest on one thread (tests/conftest.py: one_torch_thread)."""
 
 
 class MemorySequence(Sequence):

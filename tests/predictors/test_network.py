@@ -39,12 +39,8 @@ FRAMES = 3
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Tiny convolutions run fastest on one thread (and stay fast on a busy 2-core machine); restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+def _one_thread(one_torch_thread):
+    """Small convolutions run fastest on one thread (tests/conftest.py: one_torch_thread)."""
 
 
 @pytest.fixture(scope="module")
