@@ -317,9 +317,10 @@ def train(
 
     ``init``: a checkpoint (file or training folder) of the same model and architecture whose weights a new run
     starts from, as the paper fine-tunes from pretrained depth weights; the optimiser starts afresh and epochs count
-    from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start."""
+    from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start.
+    ``labels``: where a ``training.supervision: labels`` depth run takes its inverse-depth labels (one
+    ``training.labels`` source for every sequence, or a list of them, one per sequence)."""
     from tqdm import tqdm
-    # ``labels``: the DepthLabels (``training.labels``) a ``supervision: labels`` depth run learns from.
 
     out_dir = Path(out_dir)
     dev = resolve_device(device)
