@@ -36,7 +36,7 @@ from ..errors import DataError
 from .base import FramePrediction, Predictor, softmax
 
 __all__ = ["DEPTH_KINDS", "FilesPredictor", "frame_files", "read_class_probs", "read_inv_depth", "read_mask",
-           "write_frame"]
+           "resize_map", "write_frame"]
 
 DEPTH_KINDS = ("_invdepth.npy", "_depth.npy", "_depth.png")
 MASK_KINDS = ("_mask.npy", "_mask.png")
@@ -124,7 +124,7 @@ def read_class_probs(path: Path, num_classes: int | None = None) -> np.ndarray:
     return a / a.sum(axis=0, keepdims=True) if is_probs else softmax(a, axis=0)
 
 
-def _resize(a: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+def resize_map(a: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     """Bilinear resize of (H, W) or (C, H, W) float32 to ``hw``."""
     h, w = hw
     if a.shape[-2:] == (h, w):
@@ -223,10 +223,10 @@ class FilesPredictor(Predictor):
                 raise DataError(paths[-1], f"class scores of size {probs.shape[1:]} differ from the inverse depth's "
                                            f"{inv.shape}")
         if inv.shape != hw:
-            inv = _resize(inv, hw)  # bilinear of values > 0 stays > 0
-            mask = np.clip(_resize(mask, hw), 0.0, 1.0)
+            inv = resize_map(inv, hw)  # bilinear of values > 0 stays > 0
+            mask = np.clip(resize_map(mask, hw), 0.0, 1.0)
             if probs is not None:
-                probs = _resize(probs, hw)
+                probs = resize_map(probs, hw)
                 probs = probs / probs.sum(axis=0, keepdims=True)
         return FramePrediction(inv.astype(np.float32), mask.astype(np.float32),
                                None if probs is None else probs.astype(np.float32))

@@ -78,7 +78,7 @@ class FileDepthLabels:
         """(inverse depth, confidence) (H, W) float32 of frame ``index``."""
         import warnings
 
-        from ..predictors.files import _resize, read_mask
+        from ..predictors.files import read_mask, resize_map
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "no mask: all-ones": the mask is not read here
@@ -87,7 +87,7 @@ class FileDepthLabels:
         if not path.is_file():
             return inv, np.ones_like(inv)
         conf = read_mask(path)  # float32 in [0, 1], DataError naming the file otherwise
-        return inv, np.clip(_resize(conf, inv.shape), 0.0, 1.0).astype(np.float32)
+        return inv, np.clip(resize_map(conf, inv.shape), 0.0, 1.0).astype(np.float32)
 
 
 def make_depth_labels(spec: str | Path):

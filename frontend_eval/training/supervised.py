@@ -133,7 +133,7 @@ class LabelledDepthTask:
         self.train(False)
         sil, rel, masks, wrong = [], [], [], []
         for i in self.eval_indices:
-            img, inv, conf = (t.to(self.device) for t in self.make_batch([i]))
+            img, inv, conf = to_device(self.make_batch([i]), self.device)
             out = self.depth(img)
             ok = (conf > CONFIDENT) & (inv > 0)
             if not bool(ok.any()):
