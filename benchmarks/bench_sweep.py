@@ -3,11 +3,14 @@ its 1587 five-frame snippets under the five settings, through ``frontend_eval.sw
 ``frontend-eval run`` does it (predictions, batched front-end, metrics, trajectory files, tables and plots).
 
     python benchmarks/bench_sweep.py [--json] [--frames 1591] [--workers 1] [--methods frontend] [--threads 2]
+                                     [--executor local|ray] [--address ADDR]
 
 The street is rendered once into the cache folder (not timed; its render time is printed when it happens).
 Target: under 15 minutes on 2 cores. With --json: {"frames", "snippets", "settings", "seconds", "minutes",
 "snippets_per_second", "frames_per_second", "workers", "threads", "peak_rss_mb" (this process),
-"peak_rss_worker_mb" (the largest worker process), "failed"}.
+"peak_rss_worker_mb" (the largest worker process), "failed", "units", "units_per_second", "executor"}. With
+``--executor ray`` the units run as tasks of a local Ray instance (all this machine's CPUs, one per task) or of the
+cluster at ``--address``; its start-up and shut-down are timed too (the README's cost model subtracts them).
 """
 
 from __future__ import annotations
@@ -48,16 +51,18 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--methods", default="frontend")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--executor", default="local", choices=["local", "ray"])
+    ap.add_argument("--address", default=None)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     keep_freed_memory_for_reuse()
     root = street(args.frames)
     src = Source(str(root), "kitti_odometry", load_config("synthetic"), "simulated", label="bench")
     opts = SweepOptions(tuple(SETTINGS.values()), tuple(parse_methods(args.methods)), workers=args.workers,
-                        quiet=args.json)
+                        quiet=args.json, executor=args.executor, address=args.address)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        snip, _, _ = run_sweep([src], opts, Path(tmp) / "run")
+        snip, _, units = run_sweep([src], opts, Path(tmp) / "run")
         seconds = time.perf_counter() - t0
     n = len(snip)
     out = {"frames": args.frames, "snippets": int(n // len(SETTINGS)), "settings": len(SETTINGS),
@@ -65,12 +70,14 @@ def main() -> None:
            "frames_per_second": 4 * n / seconds, "workers": args.workers, "threads": args.threads,
            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
            "peak_rss_worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
-           "failed": int(snip["failed"].sum()), "methods": args.methods}
+           "failed": int(snip["failed"].sum()), "methods": args.methods, "units": units,
+           "units_per_second": units / seconds, "executor": args.executor}
     if args.json:
         print(json.dumps(out, indent=2))
         return
     print(f"sweep of {out['snippets']} five-frame snippets x {len(SETTINGS)} settings ({args.frames}-frame street, "
-          f"{args.methods}, {args.workers} worker(s), {args.threads} threads): {seconds / 60:.1f} min "
+          f"{args.methods}, {args.executor} executor, {args.workers} worker(s), {args.threads} threads): "
+          f"{seconds / 60:.1f} min, {units / seconds:.2f} units/s "
           f"({out['frames_per_second']:.0f} tracked frames/s, {out['failed']} failed snippets, peak RSS "
           f"{out['peak_rss_mb']:.0f} MiB, workers {out['peak_rss_worker_mb']:.0f} MiB); target < 15 min")
 

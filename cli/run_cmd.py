@@ -38,6 +38,12 @@ from .common import command_line, handle_errors, terminal_log
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes (units of work are shared out; torch threads are split between them).")
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda (cuda:N).")
+@click.option("--executor", default="local", show_default=True,
+              help="local (this machine: --workers processes) or ray (each unit a Ray task: pip install -e "
+                   "\".[ray]\"); results and --resume are the same under both.")
+@click.option("--address", default=None,
+              help="With --executor ray: the cluster to join (auto, HOST:PORT or ray://HOST:10001) [default: a "
+                   "local Ray instance, started and stopped with the run].")
 @click.option("--resume", is_flag=True, help="Finish a killed run in --out: compute only what is missing.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=str), default=None,
@@ -45,7 +51,7 @@ from .common import command_line, handle_errors, terminal_log
 @click.pass_context
 @handle_errors
 def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_spec, snippet_length, protocol, workers,
-        device, resume, quiet, out_dir):
+        device, executor, address, resume, quiet, out_dir):
     """Sweep the paper's five settings (and the ORB baseline) over every snippet of a dataset folder, score them
     (Zhou ATE, sim(3) ATE, mIoU) and write the paper's Tables I-IV, plots and per-snippet numbers.
 
@@ -74,6 +80,7 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
     from frontend_eval.reporting import tables
     from frontend_eval.runtime import keep_freed_memory_for_reuse, resolve_device
     from frontend_eval.sweep.embedded import ensure_embedded
+    from frontend_eval.sweep.executors import make_executor
     from frontend_eval.sweep.plan import Source, parse_methods, parse_sequences
     from frontend_eval.sweep.sweep import SweepOptions, run_sweep
 
@@ -84,6 +91,8 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
         raise ConfigError("orb_short runs on snippets only (it initialises from a snippet's first two frames): "
                           "drop it from --methods for --protocol sequence")
     resolve_device(device)
+    workers_given = ctx.get_parameter_source("workers") == click.core.ParameterSource.COMMANDLINE
+    runner = make_executor(executor, workers, address, workers_given)  # bad --executor / --address: before any work
     cfg = load_config(config_path) if config_path else None
     seq_names = parse_sequences(sequences)
     out_dir = out_dir or ("runs/embedded" if root is None else f"runs/{Path(root).resolve().name}")
@@ -109,9 +118,11 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
         sources = [Source(str(root), ds.kind, cfg or default_config_for(ds.kind), predictor_spec, seq_names,
                           label=Path(root).resolve().name)]
     keep_freed_memory_for_reuse()
-    opts = SweepOptions(tuple(setting_list), tuple(method_list), protocol, snippet_length, workers, device, quiet)
+    opts = SweepOptions(tuple(setting_list), tuple(method_list), protocol, snippet_length, workers, device, quiet,
+                        executor, address)
     resume_command = command_line(ctx, {"out_dir": out_dir, "resume": True})
-    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume, resume_command=resume_command)
+    snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume, resume_command=resume_command,
+                                 executor=runner)
     click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
     n_failed = int(snip["failed"].sum())
     click.echo(f"{len(snip)} snippet results ({n_failed} failed) in {out_dir} ({n_run} batches run now)", err=True)

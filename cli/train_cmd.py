@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import click
 
 from frontend_eval.errors import ConfigError
 
-from .common import handle_errors, open_sequences
+from .common import EXIT_BAD_INPUT, handle_errors, open_sequences
 
 
 @click.command()
@@ -69,14 +70,22 @@ def train(config_path, roots, sequences, kind, model, epochs, steps_per_epoch, d
     Learn depth from pseudo-labels (the shared MVS priors), holding frames 100- of KITTI 07 out:
       frontend-eval train --data ../shared/data/kitti_odometry_07 --frames 0:100 \\
           --labels ../shared/data/kitti_odometry_07/predictions/mvs_gt_poses --out /tmp/kitti_labels
+
+    \b
+    On N GPUs (or N CPU processes) with DistributedDataParallel, the same run as one process (training.batch_size
+    is the global batch, divisible by N; rank 0 writes OUT):
+      torchrun --standalone --nproc_per_node N -m frontend_eval.cli.main train --device cuda ... --out /tmp/ckpt
     """
     from frontend_eval.atomic import writable_folder
     from frontend_eval.runtime import resolve_device
     from frontend_eval.training import train as run_training
+    from frontend_eval.training.distributed import World
 
     from frontend_eval.training.labels import make_depth_labels, restrict_sequences
 
     resolve_device(device)
+    world = World.from_env()
+    rank0 = world.is_rank0  # under torchrun only rank 0 writes and prints
     if sequences and len(roots) > 1:
         raise ConfigError("--sequences selects within one --data folder; with several, give each folder only what "
                           "it should train on")
@@ -96,7 +105,8 @@ def train(config_path, roots, sequences, kind, model, epochs, steps_per_epoch, d
                               "order) or one for all")
         made = [make_depth_labels(spec) for spec in labels]
         depth_labels = made[0] if len(made) == 1 else [made[i] for i in owner]
-    writable_folder(out_dir, "training folder")
+    if rank0:
+        writable_folder(out_dir, "training folder")
     params = cfg.training
     overrides = {k: v for k, v in (("epochs", epochs), ("steps_per_epoch", steps_per_epoch), ("workers", workers))
                  if v is not None}
@@ -106,14 +116,41 @@ def train(config_path, roots, sequences, kind, model, epochs, steps_per_epoch, d
         overrides["supervision"] = "labels"
     if overrides:
         params = dataclasses.replace(params, **overrides)
+    _check_world(params, world)
     h, w = seqs[0].height, seqs[0].width
-    click.echo(f"training the {model} network (width {params.width}) at {h}x{w} on {len(seqs)} sequence(s) of "
-               f"{', '.join(roots)}: {', '.join(s.name for s in seqs)}; device {device}", err=True)
+    if rank0:
+        click.echo(f"training the {model} network (width {params.width}) at {h}x{w} on {len(seqs)} sequence(s) of "
+                   f"{', '.join(roots)}: {', '.join(s.name for s in seqs)}; device {device}"
+                   + (f", {world.size} torchrun processes" if world.distributed else ""), err=True)
     info = {"root": roots[0] if len(roots) == 1 else list(roots), "sequences": [s.name for s in seqs],
             "frames": int(sum(int(s.valid.sum()) for s in seqs)),
             "frame_range": None if not frames else ",".join(frames),
             "labels": None if not labels else ",".join(labels)}
-    result = run_training(model, seqs, params, out_dir, device=device, resume=resume, init=init, progress=not quiet,
-                          data_info=info, labels=depth_labels)
-    click.echo(f"{result.epochs} epochs, {result.steps} steps; wrote {result.checkpoint} and "
-               f"{result.out_dir}/losses.csv")
+    result = _run(run_training, model, seqs, params, out_dir, device=device, resume=resume, init=init,
+                  progress=not quiet, data_info=info, labels=depth_labels)
+    if rank0:
+        click.echo(f"{result.epochs} epochs, {result.steps} steps; wrote {result.checkpoint} and "
+                   f"{result.out_dir}/losses.csv")
+
+
+def _check_world(params, world) -> None:
+    """Under torchrun the global batch must split evenly over the processes: rank 0 says so, the others exit 2
+    quietly (the same error on every rank)."""
+    from frontend_eval.training.distributed import check_batch
+
+    try:
+        check_batch(params.batch_size, world)
+    except ConfigError:
+        if not world.is_rank0:
+            sys.exit(EXIT_BAD_INPUT)
+        raise
+
+
+def _run(run_training, *args, **kwargs):
+    """``run_training(*args, **kwargs)``; a torchrun rank that failed as rank 0 did exits 2 quietly."""
+    from frontend_eval.training.distributed import SameAsRank0
+
+    try:
+        return run_training(*args, **kwargs)
+    except SameAsRank0:
+        sys.exit(EXIT_BAD_INPUT)

@@ -126,3 +126,8 @@ training:  # How `frontend-eval train` trains (the networks run at the dataset's
   sample_frame: -1  # frame drawn in the per-epoch sample PNG (-1 = the middle frame of the first sequence)
   workers: 0  # DataLoader worker processes building the batches (0 = in the training process); results do not depend on it, count
   amp: true  # mixed precision on CUDA: bfloat16 autocast where the GPU has it (float32's exponent range, so no loss scaling), else float16 + GradScaler; losses in float32. Ignored on the CPU (float32, runs bit for bit reproducible)
+execution:  # What each task of ``run --executor ray`` asks for (not part of a run's identity: see resolved_config).
+  cpus_per_task: 1  # CPUs a Ray task asks for, and its torch threads, count
+  gpus_per_task: 1.0  # GPUs a Ray task asks for with --device cuda (a fraction shares one), count
+  max_retries: 3  # times Ray runs a unit again whose worker process died, count
+  connect_timeout_s: 30.0  # give up reaching a cluster's --address after this long, s

@@ -61,6 +61,29 @@ class EvaluationConfig:
 
 
 @dataclass(frozen=True)
+class ExecutionConfig:
+    """What each task of ``run --executor ray`` asks for (not part of a run's identity: see resolved_config).
+
+    A run may be resumed under another executor, or with other values here: they change where units run, never
+    their numbers."""
+
+    cpus_per_task: int = 1  # CPUs a Ray task asks for, and its torch threads, count
+    gpus_per_task: float = 1.0  # GPUs a Ray task asks for with --device cuda (a fraction shares one), count
+    max_retries: int = 3  # times Ray runs a unit again whose worker process died, count
+    connect_timeout_s: float = 30.0  # give up reaching a cluster's --address after this long, s
+
+    def __post_init__(self):
+        if self.cpus_per_task < 1:
+            raise ValueError(f"cpus_per_task must be >= 1, got {self.cpus_per_task}")
+        if self.gpus_per_task < 0:
+            raise ValueError(f"gpus_per_task must be >= 0, got {self.gpus_per_task}")
+        if self.max_retries < 0:
+            raise ValueError(f"max_retries must be >= 0, got {self.max_retries}")
+        if self.connect_timeout_s <= 0:
+            raise ValueError(f"connect_timeout_s must be > 0, got {self.connect_timeout_s}")
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a run needs besides its command-line choices (data, setting, predictor, device)."""
 
@@ -69,6 +92,7 @@ class Config:
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     training: TrainingParams = field(default_factory=TrainingParams)
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
 
 
 def config_from_dict(data: dict, source: str = "config") -> Config:

@@ -106,13 +106,18 @@ def photometric_error(target: Tensor, warped: Tensor, ssim_weight: float = 0.0) 
     return err.mean(1, keepdim=True)
 
 
-def photometric_loss(target: Tensor, warped: Tensor, valid: Tensor, mask: Tensor, ssim_weight: float = 0.0) -> Tensor:
+def photometric_loss(target: Tensor, warped: Tensor, valid: Tensor, mask: Tensor, ssim_weight: float = 0.0,
+                     denominator=None) -> Tensor:
     """Eq. (1): L_pho = sum_{p in V} W(p) e(p) / |V|, e = ``photometric_error`` (L1, optionally with SSIM).
 
     target, warped (B,C,H,W); valid (B,1,H,W) bool; mask W (B,1,H,W). Sum and |V| are over the whole batch; 0 if
-    no pixel is valid."""
+    no pixel is valid. ``denominator(count, minimum)``, when given, turns |V| into the divisor (default:
+    ``count.clamp_min(minimum)``); the training loop's DDP share passes one counting |V| over every process's share
+    of the batch (``training.distributed.shared_denominator``)."""
     err = photometric_error(target, warped, ssim_weight)
     v = valid.to(err.dtype)
+    if denominator is not None:
+        return (v * mask * err).sum() / denominator(v.sum(), 1.0)
     return (v * mask * err).sum() / v.sum().clamp_min(1.0)
 
 
@@ -141,6 +146,7 @@ def total_loss(
     poses: Tensor,
     K: Tensor,
     weights: LossWeights = LossWeights(),
+    denominator=None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """L = sum_s [sum_j L_pho(I_t, I_j->t) + mask_weight L_mask + smooth_weight / 2^s L_smooth] (SfMLearner, 4 scales).
 
@@ -149,7 +155,7 @@ def total_loss(
     vectors; K (B,3,3) at full resolution. As SfMLearner, the images are DOWNSAMPLED to each scale (2x2 block
     average, ``geometry.downsample``) with K scaled consistently (``geometry.pyramid_intrinsics``), rather than the
     predictions upsampled. Returns (total, {"photometric", "mask", "smooth"}: the unweighted per-term sums over
-    scales, detached)."""
+    scales, detached). ``denominator``: passed to ``photometric_loss``."""
     n_scales = len(inv_depths)
     if n_scales != len(masks) or n_scales < 1 or n_scales > N_SCALES:
         raise ValueError(f"total_loss: need 1..{N_SCALES} scales of inv_depths and masks, got {n_scales}, {len(masks)}")
@@ -172,7 +178,7 @@ def total_loss(
         photo = zero
         for j, src in enumerate(srcs):
             warped, valid = inverse_warp(src, d, T[:, j], Ks)
-            photo = photo + photometric_loss(tgt, warped, valid, m, weights.ssim_weight)
+            photo = photo + photometric_loss(tgt, warped, valid, m, weights.ssim_weight, denominator)
         reg = mask_regulariser(m)
         smooth = smoothness_loss(d, tgt)
         total = total + photo + weights.mask_weight * reg + weights.smooth_weight / 2**s * smooth

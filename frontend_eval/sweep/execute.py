@@ -31,6 +31,7 @@ class UnitResult:
     seg_rows: list[dict]
     trajectories: dict = field(default_factory=dict)  # start -> (timestamps (L,), T_c0_c (L,4,4), gt (L,4,4) | None)
     figure: dict | None = None  # maps of one keyframe for the outlier-mask figure (first unit of a 'full' run)
+    files: dict = field(default_factory=dict)  # RUN-relative path -> bytes a remote task wrote (ray_executor)
 
 
 class CachedPredictions(Predictor):

@@ -116,9 +116,12 @@ class RunStore:
         return unit.key in self.done_keys
 
     def save(self, result) -> None:
-        """Trajectories, then segmentation counts, then the rows, then the manifest (the marker that it is done)."""
+        """A remote task's files, trajectories, segmentation counts, the rows, then the manifest (the marker that it
+        is done)."""
         u, lay = result.unit, self.layout
         files: dict[str, int | None] = {}
+        for rel, content in sorted(result.files.items()):  # a remote task's whole-sequence outputs
+            atomic_write(lay.root / rel, lambda f, c=content: f.write(c))
         for start, (ts, est, gt) in result.trajectories.items():
             for label, poses in ((method_label(u.method, u.setting), est), (GROUND_TRUTH, gt)):
                 if poses is None:

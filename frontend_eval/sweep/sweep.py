@@ -13,7 +13,6 @@ import platform
 import signal
 import subprocess
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,11 +24,11 @@ from ..errors import Interrupted, RunInterrupted, describe
 from ..evaluation.protocols import Method, Protocol, Scoring
 from ..frontend.settings import SETTINGS, Setting
 from . import manifest as M
-from .execute import Context, run_unit
-from .fingerprint import sweep_fingerprint
+from .executors import make_executor
+from .fingerprint import fingerprint_sha256, sweep_fingerprint
 from .layout import GROUND_TRUTH, POINT_CLOUD, RunLayout, method_label
 from .lock import RunLock
-from .plan import Source, Unit, plan_units
+from .plan import Source, plan_units
 from .store import RunStore
 
 log = logging.getLogger(__name__)
@@ -46,6 +45,8 @@ class SweepOptions:
     workers: int = 1
     device: str = "cpu"
     quiet: bool = False
+    executor: str = "local"  # local | ray (executors)
+    address: str | None = None  # a Ray cluster to join (None: start a local instance)
 
 
 def resolved_config(sources: list[Source], opts: SweepOptions) -> str:
@@ -54,13 +55,21 @@ def resolved_config(sources: list[Source], opts: SweepOptions) -> str:
         "options": {"settings": [s.name for s in opts.settings], "methods": [m.value for m in opts.methods],
                     "protocol": opts.protocol.value, "snippet_length": opts.snippet_length},
         "sources": [{"root": str(Path(s.root).resolve()), "kind": s.kind, "label": s.label, "predictor": s.predictor,
-                     "sequences": list(s.sequences), "config": to_dict(s.config)} for s in sources],
+                     "sequences": list(s.sequences), "config": _identity(s.config)} for s in sources],
     }
     return "# frontend-eval run: the resolved configuration (a --resume must match it)\n" + yaml.safe_dump(
         doc, sort_keys=False)
 
 
-def versions(device: str) -> dict:
+def _identity(config) -> dict:
+    """A source's configuration as a run's identity: all of it but ``execution`` (where units run, never what they
+    compute), so a run started by one executor may be resumed by another."""
+    doc = to_dict(config)
+    doc.pop("execution", None)
+    return doc
+
+
+def versions(device: str, executor: str = "local") -> dict:
     """Package versions, the git commit of the code, the device and the native kernels' status."""
     import cv2
     import evo
@@ -80,29 +89,9 @@ def versions(device: str) -> dict:
     return {"frontend_eval": __version__, "git_commit": commit, "python": sys.version.split()[0],
             "platform": platform.platform(), "torch": torch.__version__, "numpy": numpy.__version__,
             "opencv": cv2.__version__, "pandas": pandas.__version__, "evo": getattr(evo, "__version__", None),
-            "matplotlib": matplotlib.__version__, "device": device, "torch_threads": torch.get_num_threads(),
+            "matplotlib": matplotlib.__version__, "device": device, "executor": executor,
+            "torch_threads": torch.get_num_threads(),
             "native_kernels": native.status()}
-
-
-_CTX: Context | None = None
-
-
-def _init_worker(sources, device, run_dir, threads):
-    """A worker process: its own torch thread share and its own opened datasets; SIGINT is the driver's to handle
-    (a Ctrl-C reaches the whole process group)."""
-    import torch
-
-    from ..runtime import keep_freed_memory_for_reuse
-
-    global _CTX
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    torch.set_num_threads(max(1, threads))
-    keep_freed_memory_for_reuse()
-    _CTX = Context(sources, device, run_dir)
-
-
-def _work(unit: Unit, want_figure: bool):
-    return run_unit(_CTX, unit, want_figure)
 
 
 def _raise_interrupted(signum, frame):
@@ -125,68 +114,48 @@ class _Signals:
             signal.signal(signal.SIGTERM, self.old)
 
 
-def _run_todo(store: RunStore, todo: list[Unit], sources, opts: SweepOptions, figure_unit, bar) -> None:
-    """Run the units not done yet, saving each as it finishes (in this process or in ``opts.workers`` workers)."""
-    import torch
-
-    if opts.workers <= 1 or len(todo) <= 1:
-        ctx = Context(sources, opts.device, store.out)
-        for u in todo:
-            store.save(run_unit(ctx, u, want_figure=u is figure_unit))
-            bar.update(len(u.starts))
-        return
-    import multiprocessing
-
-    threads = max(1, torch.get_num_threads() // opts.workers)
-    pool = ProcessPoolExecutor(opts.workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker, initargs=(sources, opts.device, store.out, threads))
-    try:
-        futures = {pool.submit(_work, u, u is figure_unit): u for u in todo}
-        for f in as_completed(futures):
-            store.save(f.result())
-            bar.update(len(futures[f].starts))
-    except BaseException:
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # stop the units in flight now
-            proc.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-
-
 def run_sweep(sources: list[Source], opts: SweepOptions, out: str | Path, resume: bool = False,
-              resume_command: str | None = None):
+              resume_command: str | None = None, executor=None):
     """Run every unit not done yet in ``out``, saving each as it finishes; merge; write tables and plots (see the
-    module docstring for interruptions and errors). -> (snippets DataFrame, segmentation DataFrame, units run now)."""
+    module docstring for interruptions and errors). ``executor`` (``executors``; default: the one ``opts`` names)
+    is opened before the RUN folder is touched, so a cluster that cannot be reached leaves nothing there.
+    -> (snippets DataFrame, segmentation DataFrame, units run now)."""
     from tqdm import tqdm
 
     units = plan_units(sources, list(opts.settings), list(opts.methods), opts.protocol, opts.snippet_length)
     inputs = sweep_fingerprint(sources, units)
+    config_text = resolved_config(sources, opts)
     resume_command = resume_command or f"frontend-eval run ... --resume --out {out}"
+    executor = executor or make_executor(opts.executor, opts.workers, opts.address)
     with RunLock(out), _Signals():
-        store = RunStore(out, resolved_config(sources, opts), versions(opts.device), resume, units, inputs,
-                         resume_command=resume_command)
-        todo = [u for u in units if not store.done(u)]
-        figure_unit = None if store.layout.outlier_mask_maps.is_file() else next(
-            (u for u in todo if u.method == Method.FRONTEND and u.setting == SETTINGS["full"]
-             and u.protocol != Scoring.SEQUENCE), None)
-        if len(todo) < len(units):
-            log.info("resuming: %s of %s batches already done", len(units) - len(todo), len(units))
-        bar = tqdm(total=sum(len(u.starts) for u in todo), unit="snippet", disable=opts.quiet, desc="sweep",
-                   dynamic_ncols=True, file=sys.stderr)
         try:
-            _run_todo(store, todo, sources, opts, figure_unit, bar)
-        except KeyboardInterrupt as exc:
-            bar.close()
-            _close_incomplete(store, "partial", None)
-            raise RunInterrupted(store.out, len(store.done_keys), len(units), resume_command,
-                                 getattr(exc, "signum", signal.SIGINT)) from None
-        except BaseException as exc:
-            bar.close()
-            _close_incomplete(store, "failed", str(exc) or describe(exc))
-            log.info("%s: stopped after %s of %s units, which are kept; the run and its tables are marked failed "
-                     "(fix what the next line names, then: %s)", store.out, len(store.done_keys), len(units),
-                     resume_command)
-            raise
+            executor.open(sources, opts.device, key=M.sha256_text(config_text) + fingerprint_sha256(inputs))
+            store = RunStore(out, config_text, versions(opts.device, executor.name), resume, units, inputs,
+                             resume_command=resume_command)
+            todo = [u for u in units if not store.done(u)]
+            figure_unit = None if store.layout.outlier_mask_maps.is_file() else next(
+                (u for u in todo if u.method == Method.FRONTEND and u.setting == SETTINGS["full"]
+                 and u.protocol != Scoring.SEQUENCE), None)
+            if len(todo) < len(units):
+                log.info("resuming: %s of %s batches already done", len(units) - len(todo), len(units))
+            bar = tqdm(total=sum(len(u.starts) for u in todo), unit="snippet", disable=opts.quiet, desc="sweep",
+                       dynamic_ncols=True, file=sys.stderr)
+            try:
+                executor.run(todo, store.save, lambda u: bar.update(len(u.starts)), figure_unit, store.out)
+            except KeyboardInterrupt as exc:
+                bar.close()
+                _close_incomplete(store, "partial", None)
+                raise RunInterrupted(store.out, len(store.done_keys), len(units), resume_command,
+                                     getattr(exc, "signum", signal.SIGINT)) from None
+            except BaseException as exc:
+                bar.close()
+                _close_incomplete(store, "failed", str(exc) or describe(exc))
+                log.info("%s: stopped after %s of %s units, which are kept; the run and its tables are marked "
+                         "failed (fix what the next line names, then: %s)", store.out, len(store.done_keys),
+                         len(units), resume_command)
+                raise
+        finally:
+            executor.close()
         bar.close()
         snip, seg = store.merge("complete")
         write_reports(store.out, snip, seg, _note(store.layout))

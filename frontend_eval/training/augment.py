@@ -37,23 +37,35 @@ def _blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
     return x[0]
 
 
-def photometric_augment(images: torch.Tensor, strength: float, generator: torch.Generator) -> torch.Tensor:
+def _draw(shape, strength: float, generator: torch.Generator, dtype: torch.dtype):
+    """One image's draws, in order: (gain, gamma, blur sigma or None, noise sigma, noise (H, W) or None)."""
+    u = torch.rand(5, generator=generator).tolist()
+    g = math.exp((2 * u[0] - 1) * math.log1p(GAIN * strength))
+    gamma = 1.0 + (2 * u[1] - 1) * GAMMA * strength
+    sigma_n = u[2] * NOISE * strength
+    blur = BLUR_SIGMA[0] + u[4] * (BLUR_SIGMA[1] - BLUR_SIGMA[0]) if u[3] < BLUR_P * strength else None
+    noise = torch.randn(shape, generator=generator, dtype=dtype) if sigma_n > 0 else None
+    return g, gamma, blur, sigma_n, noise
+
+
+def photometric_augment(images: torch.Tensor, strength: float, generator: torch.Generator,
+                        skip: int = 0) -> torch.Tensor:
     """x' = clip(gain * blur(x)^gamma + n, 0, 1) per image of (B, 3, H, W) in [0, 1], n ~ N(0, s^2); the same draw
-    for every channel (gray frames stay gray). ``strength`` 0 returns ``images`` unchanged."""
+    for every channel (gray frames stay gray). ``strength`` 0 returns ``images`` unchanged. ``skip``: first draw
+    (and drop) what ``skip`` images of the same size before these would, so that a process's share of a batch
+    (DDP) is augmented as the whole batch is in one process."""
     if strength <= 0:
         return images
+    for _ in range(skip):
+        _draw(images.shape[2:], strength, generator, images.dtype)
     out = []
     for img in images:
-        u = torch.rand(5, generator=generator).tolist()
-        g = math.exp((2 * u[0] - 1) * math.log1p(GAIN * strength))
-        gamma = 1.0 + (2 * u[1] - 1) * GAMMA * strength
-        sigma_n = u[2] * NOISE * strength
+        g, gamma, blur, sigma_n, noise = _draw(img.shape[1:], strength, generator, img.dtype)
         x = img
-        if u[3] < BLUR_P * strength:
-            x = _blur(x, BLUR_SIGMA[0] + u[4] * (BLUR_SIGMA[1] - BLUR_SIGMA[0]))
+        if blur is not None:
+            x = _blur(x, blur)
         x = g * x.clamp_min(0.0) ** gamma
-        if sigma_n > 0:
-            noise = torch.randn(x.shape[1:], generator=generator, dtype=x.dtype).to(x.device)
-            x = x + sigma_n * noise
+        if noise is not None:
+            x = x + sigma_n * noise.to(x.device)
         out.append(x.clamp(0.0, 1.0))
     return torch.stack(out)

@@ -12,6 +12,7 @@ from ..evaluation.auc import roc_auc
 from ..networks.dispnet import DispNet
 from ..networks.losses import LossWeights, inverse_warp, photometric_loss, total_loss
 from ..networks.posenet import PoseNet, pose_vec_to_mat, stack_window
+from .distributed import shared_denominator, sharing
 from .params import TrainingParams
 from .precision import as_float32, full_precision, to_device
 from .windows import TrainingWindows
@@ -75,13 +76,14 @@ class DepthTask:
 
     def loss_on(self, batch, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
         """total_loss on a ``make_batch`` batch -> (loss, unweighted terms); the networks run under the loop's
-        autocast, the loss (view synthesis) in float32."""
+        autocast, the loss (view synthesis) in float32; in a DDP step |V| counts every process's share."""
         tgt, *srcs, K = to_device(batch, self.device)
         out = self.depth(tgt)
         poses = self.pose(stack_window(tgt, srcs))
         with full_precision(self.device):
             loss, parts = total_loss(tgt, srcs, as_float32(out["disp"]), as_float32(out["mask"]),
-                                     as_float32(poses), K, self.weights)
+                                     as_float32(poses), K, self.weights,
+                                     shared_denominator if sharing() else None)
         return loss, {"total": float(loss.detach()), **{k: float(v) for k, v in parts.items()}}
 
     def loss(self, indices, flips=None, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:

@@ -24,6 +24,9 @@ The task interface (DepthTask, SemanticTask, LabelledDepthTask; ``_make_task`` p
 With AMP the backward pass and the Adam step go through a ``torch.amp.GradScaler`` when the autocast type is float16
 (``precision.precision_for``; its state is saved in ``last.pt``). losses.csv records each epoch's ``seconds`` and
 ``steps_per_second`` (steps over the wall time of the epoch's steps, batches included, evaluation not).
+
+Under ``torchrun`` (WORLD_SIZE > 1) the processes train one run with DistributedDataParallel, ``batch_size`` the
+global batch split over them, as one process would (``distributed``); rank 0 writes the files.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from ..datasets.base import Sequence
 from ..errors import ConfigError, DataError, FrontendEvalError
 from ..networks.checkpoint import LAST, load_checkpoint, save_checkpoint
 from ..runtime import resolve_device
+from . import distributed as dist
 from .depth import DepthTask
 from .params import TrainingParams
 from .precision import precision_for
@@ -64,6 +68,7 @@ LOG_NAME = "losses.csv"
 MODELS = ("depth", "semantic")
 #: Parameters that may differ between a run and its --resume (everything else must match).
 RESUMABLE = ("epochs", "sample_frame", "workers", "amp")
+_LOSS = "__loss__"  # the loss among a DDP step's all-reduced parts
 
 
 class TrainingDiverged(FrontendEvalError):
@@ -319,21 +324,93 @@ def train(
     starts from, as the paper fine-tunes from pretrained depth weights; the optimiser starts afresh and epochs count
     from 1. A resumed run takes its weights from ``last.pt`` and only checks that ``init`` names the same start.
     ``labels``: where a ``training.supervision: labels`` depth run takes its inverse-depth labels (one
-    ``training.labels`` source for every sequence, or a list of them, one per sequence)."""
-    from tqdm import tqdm
+    ``training.labels`` source for every sequence, or a list of them, one per sequence).
 
-    out_dir = Path(out_dir)
-    dev = resolve_device(device)
+    Started by torchrun (WORLD_SIZE > 1), every process runs this: DistributedDataParallel over the processes with
+    ``params.batch_size`` the global batch, the same run as one process, rank 0 writing the files (``distributed``:
+    the process group is created and destroyed here unless the caller made one)."""
+    world = dist.World.from_env()
+    dist.check_batch(params.batch_size, world)
+    dev = dist.device_for(resolve_device(device), world)
+    created = dist.init(world, dev) if world.distributed else False
+    try:
+        with dist.quiet_logs(world):
+            return _train(model, sequences, params, Path(out_dir), dev, world, resume, init,
+                          progress and world.is_rank0, data_info, labels)
+    finally:
+        dist.teardown(created)
+
+
+def _setup(model, sequences, params, out_dir, dev, resume, init, labels):
+    """(task, optimiser, precision, GradScaler, (epochs done, steps done, losses.csv rows, init record))."""
     task = _make_task(model, sequences, params, dev, labels)
-    size = task.data.size
     optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
     precision = precision_for(dev, params.amp)
     scaler = precision.scaler()
     if precision.dtype is not None:
         log.info("mixed precision on %s: %s", dev, precision.name)
+    started = _start(model, task, params, optimizer, out_dir, resume, init, scaler)
+    return task, optimizer, precision, scaler, started
+
+
+def _setup_everywhere(world: dist.World, *args):
+    """``_setup`` on every rank; under DDP every rank fails if one does (alone in a collective, the others would
+    wait for the timeout) or if they found different runs to continue."""
+    if not world.distributed:
+        return _setup(*args)
+    try:
+        setup, failure = _setup(*args), None
+    except Exception as e:  # noqa: BLE001 - re-raised by agree, on every rank
+        setup, failure = None, e
+    dist.agree(world, failure, None if setup is None else tuple(setup[4][:2]))
+    return setup
+
+
+def _forward(task, batch, step: int, precision, world: dist.World, wrapped: dict, offset: int,
+             dev: torch.device) -> tuple[torch.Tensor, dict[str, float], float]:
+    """(loss, logged parts, loss value) of ``task.loss_on``; under DDP the parts and the value are the global
+    batch's (all-reduced: every rank gets them)."""
+    with dist.stepping(task, wrapped, world, offset), precision.autocast():
+        loss, parts = task.loss_on(batch, step)
+    if not world.distributed:
+        return loss, parts, float(loss.detach())
+    parts = dist.global_parts({**parts, _LOSS: float(loss.detach())}, world, dev)
+    value = parts.pop(_LOSS)
+    return loss, parts, value
+
+
+def _save_epoch(task, model: str, row: dict, rows: list[dict], out_dir: Path, content: dict, optimizer, scaler,
+                sample: int, epochs: int) -> None:
+    """Rank 0's end of an epoch: evaluate into ``row``, write epoch_NNNN.pt, last.pt, losses.csv and the sample
+    PNG, log the epoch's line."""
+    epoch = row["epoch"]
+    row.update(task.evaluate())
+    rows.append(row)
+    save_checkpoint(out_dir / f"epoch_{epoch:04d}.pt", content)
+    extra = {"scaler": scaler.state_dict()} if scaler.is_enabled() else {}
+    save_checkpoint(out_dir / LAST, {**content, "optimizer": optimizer.state_dict(), **extra})
+    buf = io.StringIO()
+    pd.DataFrame(rows).to_csv(buf, index=False)
+    atomic_write_text(out_dir / LOG_NAME, buf.getvalue())
+    _write_sample(task, sample, out_dir / "samples" / f"epoch_{epoch:04d}.png", f"{model} network, epoch {epoch}")
+    shown = {k: v for k, v in row.items() if k not in ("epoch", "step", "learning_rate")}
+    log.info("epoch %s/%s: %s", epoch, epochs, ", ".join(
+        f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in shown.items()))
+
+
+def _train(model, sequences, params, out_dir: Path, dev: torch.device, world: dist.World, resume, init, progress,
+           data_info, labels) -> TrainResult:
+    """``train`` in this process (one of ``world``'s), on ``dev``."""
+    from tqdm import tqdm
+
+    task, optimizer, precision, scaler, (start_epoch, step, rows, init_info) = _setup_everywhere(
+        world, model, sequences, params, out_dir, dev, resume, init, labels)
+    size = task.data.size
     last = out_dir / LAST
-    start_epoch, step, rows, init_info = _start(model, task, params, optimizer, out_dir, resume, init, scaler)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if world.is_rank0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    wrapped = dist.wrap_networks(task, dev, world) if world.distributed else {}
+    offset = world.rank * (params.batch_size // world.size)  # this rank's first sample in each global batch
 
     n = len(task.data)
     steps = params.steps_per_epoch or math.ceil(n / params.batch_size)
@@ -344,16 +421,17 @@ def train(
     for epoch in range(start_epoch, params.epochs):
         t0 = time.perf_counter()
         order, flips = epoch_order(n, steps, params.batch_size, params.seed, epoch, params.flip)
+        if world.distributed:
+            order, flips = dist.share_of(order, flips, world)
         sums: dict[str, float] = {}
         bar = tqdm(range(steps), desc=f"{model} epoch {epoch + 1}/{params.epochs}", unit="step", disable=not progress,
                    dynamic_ncols=True, leave=False)
         batches = _epoch_batches(task, order, flips, params, dev, epoch)
         try:
             for k, batch in zip(bar, batches):
-                with precision.autocast():
-                    loss, parts = task.loss_on(batch, step)
-                if not torch.isfinite(loss):
-                    raise TrainingDiverged(f"{out_dir}: the {model} loss became {float(loss)} at epoch {epoch + 1}, "
+                loss, parts, value = _forward(task, batch, step, precision, world, wrapped, offset, dev)
+                if not math.isfinite(value):
+                    raise TrainingDiverged(f"{out_dir}: the {model} loss became {value} at epoch {epoch + 1}, "
                                            f"step {k + 1}; the last good checkpoint is "
                                            f"{last if last.is_file() else 'none'} (lower training.learning_rate)")
                 optimizer.zero_grad(set_to_none=True)
@@ -373,20 +451,12 @@ def train(
         row = {"epoch": epoch + 1, "step": step, "seconds": round(seconds, 3),
                "steps_per_second": round(steps / seconds, 3), "learning_rate": params.learning_rate}
         row.update({key: v / steps for key, v in sums.items()})
-        row.update(task.evaluate())
-        rows.append(row)
-        content = {"model": model, **task.checkpoint_content(), "resolution": [int(size[0]), int(size[1])],
-                   "epoch": epoch + 1, "step": step, "training": asdict(params), "precision": precision.name,
-                   "data": info, "init": init_info, "frontend_eval_version": __version__}
-        save_checkpoint(out_dir / f"epoch_{epoch + 1:04d}.pt", content)
-        extra = {"scaler": scaler.state_dict()} if scaler.is_enabled() else {}
-        save_checkpoint(last, {**content, "optimizer": optimizer.state_dict(), **extra})
-        buf = io.StringIO()
-        pd.DataFrame(rows).to_csv(buf, index=False)
-        atomic_write_text(out_dir / LOG_NAME, buf.getvalue())
-        _write_sample(task, sample, out_dir / "samples" / f"epoch_{epoch + 1:04d}.png",
-                      f"{model} network, epoch {epoch + 1}")
-        shown = {k: v for k, v in row.items() if k not in ("epoch", "step", "learning_rate")}
-        log.info("epoch %s/%s: %s", epoch + 1, params.epochs, ", ".join(
-            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in shown.items()))
+        if world.is_rank0:  # rank 0 evaluates and writes; the others wait for it
+            content = {"model": model, **task.checkpoint_content(), "resolution": [int(size[0]), int(size[1])],
+                       "epoch": epoch + 1, "step": step, "training": asdict(params), "precision": precision.name,
+                       "data": info, "init": init_info, "frontend_eval_version": __version__}
+            _save_epoch(task, model, row, rows, out_dir, content, optimizer, scaler, sample, params.epochs)
+        else:
+            rows.append(row)
+        dist.barrier(world, dev)
     return TrainResult(out_dir, max(params.epochs, start_epoch), step, last, pd.DataFrame(rows))

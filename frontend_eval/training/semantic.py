@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from ..evaluation.segmentation import ConfusionMatrix
 from ..labels import IGNORE_LABEL
 from ..networks.dispnet import DispNet
+from .distributed import shared_denominator, sharing
 from .params import TrainingParams
 from .precision import as_float32, full_precision, to_device
 from .windows import LabelledFrames
@@ -19,14 +20,17 @@ __all__ = ["SemanticTask", "multiscale_cross_entropy"]
 EVAL_FRAMES = 16
 
 
-def multiscale_cross_entropy(logits: list[torch.Tensor], labels: torch.Tensor) -> torch.Tensor:
+def multiscale_cross_entropy(logits: list[torch.Tensor], labels: torch.Tensor, denominator=None) -> torch.Tensor:
     """L = mean_s CE(logits_s, labels_s), labels_s = labels[::2^s, ::2^s] (nearest), 255 ignored, mean over labelled px.
 
-    A scale with no labelled pixel contributes 0 (not NaN)."""
+    A scale with no labelled pixel contributes 0 (not NaN). ``denominator(count)``, when given, turns the labelled
+    pixel count into the divisor (a DDP step: ``distributed.shared_denominator``, the count over every share)."""
     total = logits[0].new_zeros(())
     for s, z in enumerate(logits):
         lab = labels[:, :: 2**s, :: 2**s][:, : z.shape[2], : z.shape[3]]
         n = (lab != IGNORE_LABEL).sum()
+        if denominator is not None:
+            n = denominator(n)
         if n > 0:
             total = total + F.cross_entropy(z, lab, ignore_index=IGNORE_LABEL, reduction="sum") / n
     return total / len(logits)
@@ -75,10 +79,14 @@ class SemanticTask:
         logits = self.net(img)["logits"]
         with full_precision(self.device):
             logits = as_float32(logits)
-            loss = multiscale_cross_entropy(logits, lab)
+            loss = multiscale_cross_entropy(logits, lab, shared_denominator if sharing() else None)
         with torch.no_grad():
             keep = lab != IGNORE_LABEL
-            acc = float((logits[0].argmax(1) == lab)[keep].float().mean()) if keep.any() else float("nan")
+            if sharing():  # this share's correct pixels over the labelled pixels of every share (DDP)
+                n = shared_denominator(keep.sum())
+                acc = float((logits[0].argmax(1) == lab)[keep].float().sum() / n) if n > 0 else float("nan")
+            else:
+                acc = float((logits[0].argmax(1) == lab)[keep].float().mean()) if keep.any() else float("nan")
         v = float(loss.detach())
         return loss, {"total": v, "cross_entropy": v, "pixel_accuracy": acc}
 

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from ..evaluation.auc import roc_auc
 from ..networks.dispnet import DispNet
 from .augment import photometric_augment
+from .distributed import share_offset
 from .labels import DepthLabelFrames
 from .params import TrainingParams
 from .precision import as_float32, full_precision, to_device
@@ -95,7 +96,7 @@ class LabelledDepthTask:
         """silog of every scale + mask_weight * BCE(W, mask_target) on one batch -> (loss, unweighted terms)."""
         img, inv, conf = to_device(batch, self.device)
         gen = torch.Generator().manual_seed(int(self.params.seed) * 1_000_003 + int(step))
-        img = photometric_augment(img, self.params.augment, gen)
+        img = photometric_augment(img, self.params.augment, gen, skip=share_offset())  # DDP: the share's draws
         out = self.depth(img)
         with full_precision(self.device):  # the loss in float32 under CUDA autocast (BCE refuses 16 bits)
             depth_loss, mask_loss = self._terms(as_float32(out["disp"]), as_float32(out["mask"]), inv, conf)

@@ -283,7 +283,7 @@ def test_a_stale_lock_is_taken_over_and_another_hosts_refused(street, config, tm
 
 def _interrupted_run(street, config, out, monkeypatch, after: int = 1):
     """A run stopped by Ctrl-C after ``after`` units (in-process, KeyboardInterrupt from the unit runner)."""
-    import frontend_eval.sweep.sweep as S
+    import frontend_eval.sweep.executors as S
 
     real = S.run_unit
     calls = {"n": 0}

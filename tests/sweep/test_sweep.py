@@ -96,7 +96,7 @@ def test_the_papers_ordering_on_moving_cars(street_run):
 def test_resume_after_a_kill_gives_the_same_tables(street, street_run, tmp_path, monkeypatch):
     """A run killed after two batches, resumed: only the rest is computed, and the tables are identical to an
     uninterrupted run's (the numbers are deterministic)."""
-    import frontend_eval.sweep.sweep as S
+    import frontend_eval.sweep.executors as S
 
     out = tmp_path / "killed"
     real = S.run_unit
