@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -99,6 +100,38 @@ def test_ray_gives_the_local_executors_rows_byte_for_byte(street, batch4, local_
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the Ray worker by its process title in /proc")
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(shutil.which("ray") is None, reason="the ray command (ray start) is not on PATH")
+def test_a_running_cluster_is_joined_by_its_address(street, batch4, local_run, tmp_path):
+    """`ray start --head` as a cluster would run it, then --address HOST:PORT: the driver joins it (and leaves it
+    running), with the local executor's rows."""
+    port = free_port()
+    head = subprocess.Popen(["ray", "start", "--head", "--port", str(port), "--num-cpus", "2", "--include-dashboard",
+                             "false", "--disable-usage-stats", "--block"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        out = tmp_path / "joined"
+        deadline = time.monotonic() + 60
+        while True:  # the head takes a few seconds to listen
+            res = invoke(*sweep_args(street, batch4, out), "--executor", "ray", "--address", f"127.0.0.1:{port}")
+            if res.exit_code == 0 or time.monotonic() > deadline or "cannot reach" not in res.output:
+                break
+            time.sleep(1)
+        assert res.exit_code == 0, res.output
+        assert rows_without_timing(out / "snippets.csv") == rows_without_timing(local_run / "snippets.csv")
+        assert head.poll() is None  # the cluster outlives the run that joined it
+    finally:
+        os.killpg(head.pid, signal.SIGKILL)  # the head and every process it started (its own session)
+        head.wait(timeout=60)
+
+
 def test_a_worker_killed_mid_unit_is_retried_and_leaves_no_half_part(street, batch4, local_run, tmp_path):
     out = tmp_path / "killed_worker"
     proc = subprocess.Popen(cli(*sweep_args(street, batch4, out), "--executor", "ray"), stdout=subprocess.PIPE,
