@@ -169,14 +169,14 @@ class RayExecutor:
         self._connected = True
         self._sources_ref = ray.put(sources)
         roots = sorted({s.root for s in sources})
+        wait = max(10 * timeout, 60.0)  # a worker process starting on a loaded node can take minutes
         try:
-            where = ray.get(ray.remote(_probe).options(num_cpus=0, max_retries=0).remote(roots),
-                            timeout=max(timeout, 60.0))
+            where = ray.get(ray.remote(_probe).options(num_cpus=0, max_retries=0).remote(roots), timeout=wait)
         except ray.exceptions.RayTaskError as exc:
             raise _unwrap(exc) from None
         except ray.exceptions.GetTimeoutError:
-            raise ConfigError(f"--address {self.address or 'local'}: no Ray worker started within "
-                              f"{max(timeout, 60.0):g} s") from None
+            raise ConfigError(f"--address {self.address or 'local'}: no Ray worker started within {wait:g} s "
+                              "(10 x execution.connect_timeout_s)") from None
         log.info("Ray: %s CPUs, %s GPUs; datasets visible on %s", ray.cluster_resources().get("CPU", 0),
                  ray.cluster_resources().get("GPU", 0), where)
 

@@ -53,26 +53,31 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
              "--config", str(CONFIG_SYNTH)]
     synth4 = ["--data", str(work / "synth_train"), "--labels", "ground-truth", "--config", str(CONFIG_SYNTH),
               "--epochs", "15"]
+    synth8 = ["--data", str(work / "synth_train"), "--data", str(work / "synth_train_more"), "--labels",
+              "ground-truth", "--labels", "ground-truth", "--config", str(CONFIG_SYNTH), "--epochs", "30"]
     return {
         "mvs07": [[*mvs07, "--config", str(CONFIG)]],
         "mvs07+turn51": [[*both, "--config", str(CONFIG)]],
         "synthetic, then mvs07+turn51": [synth, [*both, "--config", str(CONFIG)]],
         "synthetic x4 (1500 steps), then mvs07+turn51": [synth4, [*both, "--config", str(CONFIG)]],
+        "synthetic x8 (3000 steps), then mvs07+turn51": [synth8, [*both, "--config", str(CONFIG)]],
         "mvs07+turn51, no augmentation": [[*both, "--config", str(CONFIG_NOAUG)]],
     }
 
 
 #: Variants that train on turn_51's pseudo-labels: their turn_51 numbers are on frames they trained on.
 TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", "synthetic x4 (1500 steps), then mvs07+turn51",
-                    "mvs07+turn51, no augmentation")
+                    "synthetic x8 (3000 steps), then mvs07+turn51", "mvs07+turn51, no augmentation")
 
 
 def synth_data(work: Path) -> None:
-    """The synthetic training streets (seeds 31-34, 100 frames each, with traffic)."""
-    for seed in (31, 32, 33, 34):
-        if not (work / "synth_train" / "sequences" / f"street_s{seed}").is_dir():
-            subprocess.run(["frontend-eval", "synth", "--scene", "street", "--frames", "100", "--seed", str(seed),
-                            str(work / "synth_train")], check=True, stdout=subprocess.DEVNULL)
+    """The synthetic training streets, 100 frames each, with traffic: seeds 31-34 in synth_train, 35-38 in
+    synth_train_more (only the x8 variant reads them)."""
+    for folder, seeds in (("synth_train", (31, 32, 33, 34)), ("synth_train_more", (35, 36, 37, 38))):
+        for seed in seeds:
+            if not (work / folder / "sequences" / f"street_s{seed}").is_dir():
+                subprocess.run(["frontend-eval", "synth", "--scene", "street", "--frames", "100", "--seed",
+                                str(seed), str(work / folder)], check=True, stdout=subprocess.DEVNULL)
 
 
 def train_variant(name: str, plan: list[list[str]], work: Path) -> tuple[Path, float]:

@@ -246,22 +246,10 @@ def test_bad_input_in_a_ray_task_is_the_tools_own_error_not_a_ray_traceback(stre
     file as the local executor does (one line, exit 2), keeps the units that finished and marks the run failed."""
     import json
 
-    import numpy as np
-
     from frontend_eval.datasets import open_dataset
-    from frontend_eval.predictors import make_predictor
+    from tests.support.data import predictions_with_nan
 
-    seq = open_dataset(street, size=(64, 208)).sequence("street_s4")
-    sim = make_predictor("simulated", seq)
-    pred = tmp_path / "pred" / "street_s4"
-    pred.mkdir(parents=True)
-    for i in range(len(seq)):
-        p = sim.predict_frame(seq, i)
-        inv = p.inv_depth.copy()
-        if i == 4:
-            inv[5:10, 5:10] = np.nan
-        np.save(pred / f"{i:06d}_invdepth.npy", inv)
-        np.save(pred / f"{i:06d}_mask.npy", p.inlier_prob)
+    predictions_with_nan(open_dataset(street, size=(64, 208)).sequence("street_s4"), tmp_path / "pred", bad_frame=4)
     out = tmp_path / "run"
     res = invoke(*sweep_args(street, batch4, out), "--settings", "full", "--predictor", f"files:{tmp_path / 'pred'}",
                  "--executor", "ray")

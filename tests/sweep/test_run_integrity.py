@@ -379,19 +379,9 @@ def test_bad_input_found_mid_run_marks_the_run_failed(street, config, tmp_path):
     """A prediction with NaN at frame 5 (the keyframe of snippet 5, in the second batch) is read only when that batch
     runs: the units before it are kept, the run is marked failed (manifest, tables), the error names the file."""
     from frontend_eval.datasets import open_dataset
-    from frontend_eval.predictors import make_predictor
+    from tests.support.data import predictions_with_nan
 
-    seq = open_dataset(street).sequence("street_s5")
-    sim = make_predictor("simulated", seq)
-    pred = tmp_path / "pred" / "street_s5"
-    pred.mkdir(parents=True)
-    for i in range(len(seq)):
-        p = sim.predict_frame(seq, i)
-        inv = p.inv_depth.copy()
-        if i == 5:
-            inv[5:10, 5:10] = np.nan
-        np.save(pred / f"{i:06d}_invdepth.npy", inv)
-        np.save(pred / f"{i:06d}_mask.npy", p.inlier_prob)
+    predictions_with_nan(open_dataset(street).sequence("street_s5"), tmp_path / "pred", bad_frame=5)
     out = tmp_path / "run"
     res = invoke(*run_args(street, config, out, "full"), "--predictor", f"files:{tmp_path / 'pred'}")
     assert res.exit_code == 2, res.output

@@ -21,13 +21,13 @@ import torch.distributed
 from click.testing import CliRunner
 from frontend_eval.cli.main import main
 
-from frontend_eval.datasets import open_dataset, synthetic
 from frontend_eval.errors import ConfigError
 from frontend_eval.networks.checkpoint import build_dispnet, build_posenet, load_checkpoint
 from frontend_eval.training import TrainingParams, epoch_order, train
 from frontend_eval.training import distributed as dist
 from frontend_eval.training.labels import make_depth_labels
 from tests.support import REPO
+from tests.support.data import tiny_street
 
 pytestmark = pytest.mark.skipif(
     not (torch.distributed.is_available() and torch.distributed.is_gloo_available()),
@@ -84,11 +84,8 @@ def _assert_close_runs(a: Path, b: Path, checkpoint_a: str = "last.pt", epochs: 
 
 @pytest.fixture(scope="module")
 def street(tmp_path_factory):
-    """A 6-frame synthetic street (moving cars, semantic labels, depth) at 64x208, KITTI layout."""
-    root = tmp_path_factory.mktemp("ddp_street")
-    synthetic.generate("street", root, frames=6, seed=4, height=H, width=W)
-    ds = open_dataset(root, size=(H, W))
-    return root, [ds.sequence(n) for n in ds.sequence_names]
+    """A 6-frame synthetic street at 64x208 (support.data.tiny_street)."""
+    return tiny_street(tmp_path_factory.mktemp("ddp_street"), H, W)
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,6 @@ from click.testing import CliRunner
 from frontend_eval.cli.main import main
 
 from frontend_eval.config import config_from_dict
-from frontend_eval.datasets import open_dataset, synthetic
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.networks.checkpoint import load_checkpoint
 from frontend_eval.training import TrainingParams, TrainingWindows, train
@@ -23,6 +22,7 @@ from frontend_eval.training.depth import DepthTask
 from frontend_eval.training.precision import Precision, precision_for
 from frontend_eval.training.semantic import SemanticTask
 from frontend_eval.training.windows import LabelledFrames
+from tests.support.data import tiny_street
 
 H, W = 64, 208
 #: 1 epoch of 3 steps of the tiny networks
@@ -32,11 +32,8 @@ TIMING = ("seconds", "steps_per_second")  # the only losses.csv columns that may
 
 @pytest.fixture(scope="module")
 def street(tmp_path_factory):
-    """A 6-frame synthetic street (moving cars, semantic labels) at 64x208, KITTI layout."""
-    root = tmp_path_factory.mktemp("workers_street")
-    synthetic.generate("street", root, frames=6, seed=4, height=H, width=W)
-    ds = open_dataset(root, size=(H, W))
-    return root, [ds.sequence(n) for n in ds.sequence_names]
+    """A 6-frame synthetic street at 64x208 (support.data.tiny_street)."""
+    return tiny_street(tmp_path_factory.mktemp("workers_street"), H, W)
 
 
 def _weights(out) -> dict[str, torch.Tensor]:
