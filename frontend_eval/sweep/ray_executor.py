@@ -10,7 +10,8 @@
 - Workers read the datasets at the driver's paths (a shared filesystem): a task first checks they are there and
   names the path and the node where one is not. The frontend_eval package must be installed on every node.
 - A task that fails with the tool's own error (bad input: DataError, ConfigError) raises that error in the driver,
-  as the local executor does, not Ray's wrapped traceback; the tasks still queued are cancelled.
+  as the local executor does, not Ray's wrapped traceback; the tasks still queued end with the driver's job
+  (``close``).
 """
 
 from __future__ import annotations
@@ -195,17 +196,14 @@ class RayExecutor:
             ref = task.options(**opts).remote(self.key, self._sources_ref, self.device, u, u is figure_unit,
                                               opts["num_cpus"])
             pending[ref] = u
-        try:
-            while pending:
-                done, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
-                for ref in done:
-                    unit = pending.pop(ref)
-                    save(self._result(ref, unit))
-                    progress(unit)
-        except BaseException:
-            for ref in pending:
-                ray.cancel(ref, force=True)
-            raise
+        # On an error or a signal the tasks still pending are left to ``close``: ray.shutdown ends them with the
+        # driver's job. (ray.cancel(force=True) racing a task's reply crashed Ray 2.61's core worker here.)
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
+            for ref in done:
+                unit = pending.pop(ref)
+                save(self._result(ref, unit))
+                progress(unit)
 
     def _result(self, ref, unit: Unit) -> UnitResult:
         """The task's result; the tool's own error raised as itself; a worker that died too often: ExecutorError."""
