@@ -164,7 +164,9 @@ class RayExecutor:
             ray.init(address=self.address or "local", **kwargs)
         except (ConnectionError, TimeoutError, RuntimeError, ValueError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ConfigError(f"--address {self.address}: cannot join the Ray cluster ({first})") from None
+            where = f"--address {self.address}: cannot join the Ray cluster" if self.address else \
+                "--executor ray: cannot start a local Ray instance"
+            raise ConfigError(f"{where} ({first})") from None
         finally:
             _restore(handlers)
         self._connected = True
