@@ -119,7 +119,9 @@ def train(config_path, roots, sequences, kind, model, epochs, steps_per_epoch, d
     _check_world(params, world)
     h, w = seqs[0].height, seqs[0].width
     if rank0:
-        click.echo(f"training the {model} network (width {params.width}) at {h}x{w} on {len(seqs)} sequence(s) of "
+        arch = (f"width {params.width}" if model != "depth" or params.backbone == "dispnet"
+                else f"{params.backbone} encoder, learning at {params.pretrained_lr_scale:g} x the rate")
+        click.echo(f"training the {model} network ({arch}) at {h}x{w} on {len(seqs)} sequence(s) of "
                    f"{', '.join(roots)}: {', '.join(s.name for s in seqs)}; device {device}"
                    + (f", {world.size} torchrun processes" if world.distributed else ""), err=True)
     info = {"root": roots[0] if len(roots) == 1 else list(roots), "sequences": [s.name for s in seqs],

@@ -123,6 +123,8 @@ training:  # How `frontend-eval train` trains (the networks run at the dataset's
   unconfident_weight: 0.2  # labels: weight of label pixels with confidence <= 0.5 (interpolated fill)
   mask_error_scale: 0.15  # labels: the mask learns W* = exp(-|log-depth error| / this), log units (~16 %)
   augment: 0.0  # photometric augmentation strength (gain, gamma, noise, blur; 0 = off, 1 = full ranges)
+  backbone: dispnet  # the depth network: dispnet (from scratch at ``width``) or espnet-cityscapes (ESPNet's Cityscapes encoder + a depth/mask decoder; ``width`` is then unused)
+  pretrained_lr_scale: 0.2  # espnet-cityscapes: the pretrained encoder's learning rate, x learning_rate (0 = frozen encoder)
   sample_frame: -1  # frame drawn in the per-epoch sample PNG (-1 = the middle frame of the first sequence)
   workers: 0  # DataLoader worker processes building the batches (0 = in the training process); results do not depend on it, count
   amp: true  # mixed precision on CUDA: bfloat16 autocast where the GPU has it (float32's exponent range, so no loss scaling), else float16 + GradScaler; losses in float32. Ignored on the CPU (float32, runs bit for bit reproducible)

@@ -26,16 +26,18 @@ import torch
 from ..atomic import atomic_write
 from ..errors import DataError, describe
 from .dispnet import DispNet
+from .espdepth import ESPDepthNet
 from .posenet import PoseNet
 
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
     "MODELS",
-    "build_dispnet",
+    "build_network",
     "build_posenet",
     "file_format",
     "load_checkpoint",
+    "network_from_config",
     "resolve_checkpoint",
     "save_checkpoint",
 ]
@@ -168,11 +170,21 @@ def _load_state(net: torch.nn.Module, state: dict, path: str, what: str) -> None
     net.load_state_dict(state)
 
 
-def build_dispnet(data: dict[str, Any]) -> DispNet:
-    """The checkpoint's DispNet with its weights, in eval mode (DataError when they do not fit)."""
+def network_from_config(architecture: dict[str, Any]) -> DispNet | ESPDepthNet:
+    """A freshly initialised network of the checkpoint's ``architecture``: ESPDepthNet when it names the ESPNet
+    ``backbone``, DispNet otherwise (TypeError / ValueError when the entry is bad)."""
+    arch = dict(architecture)
+    if arch.get("backbone") is not None:
+        return ESPDepthNet.from_config(arch)
+    return DispNet.from_config(arch)
+
+
+def build_network(data: dict[str, Any]) -> DispNet | ESPDepthNet:
+    """The checkpoint's network (DispNet, or the ESPNet-encoder depth network) with its weights, in eval mode
+    (DataError when they do not fit)."""
     path = data.get("path", "checkpoint")
     try:
-        net = DispNet.from_config(dict(data["architecture"]))
+        net = network_from_config(data["architecture"])
     except (TypeError, ValueError) as exc:
         raise DataError(path, f"bad architecture entry: {exc}") from None
     heads = set(net.heads)
@@ -183,7 +195,7 @@ def build_dispnet(data: dict[str, Any]) -> DispNet:
     if first is not None and first.dim() == 4 and first.shape[1] != 3:
         raise DataError(path, f"the network takes {first.shape[1]} input channels, but frames reach it as 3 (RGB; "
                               "gray frames as 3 equal channels): use a network trained on 3-channel images")
-    _load_state(net, data["state_dict"], path, "DispNet")
+    _load_state(net, data["state_dict"], path, type(net).__name__)
     return net.eval()
 
 

@@ -195,7 +195,7 @@ class _Net:
 
     def __init__(self, path: Path, role: str, device: torch.device):
         from ..networks.checkpoint import (
-            build_dispnet,
+            build_network,
             file_format,
             load_checkpoint,
             resolve_checkpoint,
@@ -212,7 +212,7 @@ class _Net:
             self.module: torch.nn.Module = load_torchscript(self.path, device)
             return
         data = load_checkpoint(self.path, model=role)
-        self.module = build_dispnet(data).to(device).eval()
+        self.module = build_network(data).to(device).eval()
         self.resolution = (int(data["resolution"][0]), int(data["resolution"][1]))
         if role == "semantic":
             names = data.get("class_names")

@@ -9,9 +9,9 @@ import numpy as np
 import torch
 
 from ..evaluation.auc import roc_auc
-from ..networks.dispnet import DispNet
 from ..networks.losses import LossWeights, inverse_warp, photometric_loss, total_loss
 from ..networks.posenet import PoseNet, pose_vec_to_mat, stack_window
+from .backbone import depth_network, param_groups
 from .distributed import shared_denominator, sharing
 from .params import TrainingParams
 from .precision import as_float32, full_precision, to_device
@@ -31,7 +31,7 @@ class DepthTask:
 
     def __init__(self, data: TrainingWindows, params: TrainingParams, device: torch.device):
         self.data, self.params, self.device = data, params, device
-        self.depth = DispNet(params.width, {"disp": 1, "mask": 1}).to(device)
+        self.depth = depth_network(params).to(device)
         self.pose = PoseNet(data.window - 1, params.width, translation_scale=params.translation_scale,
                             rotation_scale=params.rotation_scale).to(device)
         self.weights = LossWeights(smooth_weight=params.smooth_weight, mask_weight=params.mask_weight,
@@ -42,6 +42,10 @@ class DepthTask:
     # -- what the loop saves and restores ----------------------------------------------------------------------
     def parameters(self):
         return list(self.depth.parameters()) + list(self.pose.parameters())
+
+    def param_groups(self) -> list[dict]:
+        """The optimiser's parameter groups (a pretrained encoder learns slower)."""
+        return param_groups([self.depth, self.pose], self.params)
 
     def architecture(self) -> dict:
         """What a checkpoint must match to initialise these networks: their configs (no label set)."""

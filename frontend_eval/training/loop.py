@@ -175,6 +175,10 @@ def _make_task(model: str, sequences: Seq[Sequence], params: TrainingParams, dev
         data = TrainingWindows(sequences, params.window, params.window_stride)
         task_cls = DepthTask
     elif model == "semantic":
+        if params.backbone != "dispnet":
+            raise ConfigError(f"training.backbone {params.backbone!r} is for the depth network; the semantic network "
+                              "is a DispNet (set training.backbone: dispnet, or use the shipped ESPNet as the semantic "
+                              "part of the predictor)")
         data = LabelledFrames(sequences)
         task_cls = SemanticTask
     else:
@@ -204,7 +208,8 @@ def _check_initialisable(saved: dict, task, path: str) -> None:
     diffs = [f"{key} {saved.get(key)!r} vs {v!r}" for key, v in task.architecture().items() if saved.get(key) != v]
     if diffs:
         raise DataError(path, "cannot initialise this run from it: its networks differ in " + "; ".join(diffs)
-                              + " (set training.width to the checkpoint's, or train from scratch)")
+                              + " (set training.width and training.backbone to the checkpoint's, or train from "
+                                "scratch)")
 
 
 def _init_record(saved: dict) -> dict:
@@ -344,7 +349,8 @@ def train(
 def _setup(model, sequences, params, out_dir, dev, resume, init, labels):
     """(task, optimiser, precision, GradScaler, (epochs done, steps done, losses.csv rows, init record))."""
     task = _make_task(model, sequences, params, dev, labels)
-    optimizer = torch.optim.Adam(task.parameters(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
+    groups = task.param_groups() if hasattr(task, "param_groups") else [{"params": task.parameters()}]
+    optimizer = torch.optim.Adam(groups, lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
     precision = precision_for(dev, params.amp)
     scaler = precision.scaler()
     if precision.dtype is not None:

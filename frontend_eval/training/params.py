@@ -18,6 +18,9 @@ def _positive(v) -> bool:
 #: How the depth network learns: from view synthesis (the paper's self-supervision) or from per-frame inverse-depth
 #: labels (synthetic ground truth, or pseudo-labels such as the shared MVS priors).
 SUPERVISIONS = ("photometric", "labels")
+#: The depth network's architecture: SfMLearner's DispNet (from scratch, ``width``) or the ESPNet-encoder network
+#: started from ESPNet's Cityscapes weights (``networks/espdepth.py``).
+BACKBONES = ("dispnet", "espnet-cityscapes")
 
 
 # TrainingParams' checks, (field, rejects(value), what it must be) in the order they run
@@ -40,6 +43,8 @@ _RULES = (
     ("unconfident_weight", lambda v: not 0 <= v <= 1, "in [0, 1]"),
     ("mask_error_scale", lambda v: not _positive(v), "> 0"),
     ("augment", lambda v: not 0 <= v <= 1, "in [0, 1]"),
+    ("backbone", lambda v: v not in BACKBONES, "one of: " + ", ".join(BACKBONES)),
+    ("pretrained_lr_scale", lambda v: not (math.isfinite(v) and 0 <= v <= 1), "in [0, 1]"),
     ("workers", lambda v: isinstance(v, bool) or not isinstance(v, int) or v < 0, "an integer >= 0"),
     ("amp", lambda v: not isinstance(v, bool), "true or false"),
 )
@@ -74,6 +79,10 @@ class TrainingParams:
     unconfident_weight: float = 0.2  # labels: weight of label pixels with confidence <= 0.5 (interpolated fill)
     mask_error_scale: float = 0.15  # labels: the mask learns W* = exp(-|log-depth error| / this), log units (~16 %)
     augment: float = 0.0  # photometric augmentation strength (gain, gamma, noise, blur; 0 = off, 1 = full ranges)
+    backbone: str = "dispnet"  # the depth network: dispnet (from scratch at ``width``) or espnet-cityscapes
+    #                            (ESPNet's Cityscapes encoder + a depth/mask decoder; ``width`` is then unused)
+    pretrained_lr_scale: float = 0.2  # espnet-cityscapes: the pretrained encoder's learning rate, x learning_rate
+    #                                   (0 = frozen encoder)
     sample_frame: int = -1  # frame drawn in the per-epoch sample PNG (-1 = the middle frame of the first sequence)
     workers: int = 0  # DataLoader worker processes building the batches (0 = in the training process); results do
     #                   not depend on it, count

@@ -18,8 +18,8 @@ import torch
 import torch.nn.functional as F
 
 from ..evaluation.auc import roc_auc
-from ..networks.dispnet import DispNet
 from .augment import photometric_augment
+from .backbone import depth_network, param_groups
 from .distributed import share_offset
 from .labels import DepthLabelFrames
 from .params import TrainingParams
@@ -59,13 +59,17 @@ class LabelledDepthTask:
 
     def __init__(self, data: DepthLabelFrames, params: TrainingParams, device: torch.device):
         self.data, self.params, self.device = data, params, device
-        self.depth = DispNet(params.width, {"disp": 1, "mask": 1}).to(device)
+        self.depth = depth_network(params).to(device)
         n = len(data)
         self.eval_indices = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(EVAL_FRAMES, n))})
 
     # -- what the loop saves and restores ----------------------------------------------------------------------
     def parameters(self):
         return list(self.depth.parameters())
+
+    def param_groups(self) -> list[dict]:
+        """The optimiser's parameter groups (a pretrained encoder learns slower)."""
+        return param_groups([self.depth], self.params)
 
     def architecture(self) -> dict:
         """What a checkpoint must match to initialise this network: its config (no PoseNet, no label set)."""

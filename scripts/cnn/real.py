@@ -2,7 +2,7 @@
 frames none of them trained on, and write results/cnn/real (tables, per-snippet CSVs, figures).
 
     python scripts/cnn/real.py [--shared ../shared] [--work ~/.cache/frontend-eval/cnn-real] [--out results/cnn/real]
-                               [--variants a,b] [--shipped]
+                               [--variants "a;b"] [--shipped]
 
 Held out: KITTI 07 frames 100-159 (every 5-frame snippet starting at frame >= 100: 56 snippets) and all of turn_51
 (``kitti_odometry_sample``, 47 snippets); the variants train on 07 frames 0-99 only (pseudo-labels: the shared MVS
@@ -39,6 +39,13 @@ HELD_OUT_START = 100  # 07 frames >= this are never trained on
 CONFIG = ROOT / "scripts" / "cnn" / "train_kitti_labels.yaml"
 CONFIG_SYNTH = ROOT / "scripts" / "cnn" / "train_synthetic_labels.yaml"
 CONFIG_NOAUG = ROOT / "scripts" / "cnn" / "train_kitti_labels_noaug.yaml"
+CONFIG_ESP = ROOT / "scripts" / "cnn" / "train_kitti_labels_espnet.yaml"
+CONFIG_SYNTH_ESP = ROOT / "scripts" / "cnn" / "train_synthetic_labels_espnet.yaml"
+ESP_VARIANT = "ESPNet encoder, synthetic x4 (1500 steps), then mvs07+turn51"
+X4 = "synthetic x4 (1500 steps), then mvs07+turn51"
+MIXED = "synthetic x4 (1500 steps), then mvs07+turn51 mixed with the synthetic streets (2400 steps)"
+#: (variant, stage) -> (variant, stage) whose checkpoint folder it is: the same command, trained once.
+SHARED_STAGES = {(MIXED, 0): (X4, 0)}
 
 
 def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
@@ -59,15 +66,20 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
         "mvs07": [[*mvs07, "--config", str(CONFIG)]],
         "mvs07+turn51": [[*both, "--config", str(CONFIG)]],
         "synthetic, then mvs07+turn51": [synth, [*both, "--config", str(CONFIG)]],
-        "synthetic x4 (1500 steps), then mvs07+turn51": [synth4, [*both, "--config", str(CONFIG)]],
+        X4: [synth4, [*both, "--config", str(CONFIG)]],
         "synthetic x8 (3000 steps), then mvs07+turn51": [synth8, [*both, "--config", str(CONFIG)]],
         "mvs07+turn51, no augmentation": [[*both, "--config", str(CONFIG_NOAUG)]],
+        ESP_VARIANT: [[*synth4[:-4], "--config", str(CONFIG_SYNTH_ESP), "--epochs", "15"],
+                      [*both, "--config", str(CONFIG_ESP)]],
+        MIXED: [synth4, [*both, "--data", str(work / "synth_train"), "--labels", "ground-truth", "--config",
+                         str(CONFIG), "--epochs", "24"]],
     }
 
 
 #: Variants that train on turn_51's pseudo-labels: their turn_51 numbers are on frames they trained on.
 TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", "synthetic x4 (1500 steps), then mvs07+turn51",
-                    "synthetic x8 (3000 steps), then mvs07+turn51", "mvs07+turn51, no augmentation")
+                    "synthetic x8 (3000 steps), then mvs07+turn51", "mvs07+turn51, no augmentation", ESP_VARIANT,
+                    MIXED)
 
 
 def synth_data(work: Path) -> None:
@@ -82,10 +94,10 @@ def synth_data(work: Path) -> None:
 
 def train_variant(name: str, plan: list[list[str]], work: Path) -> tuple[Path, float]:
     """Train every stage of a variant (kept when done already): -> (last checkpoint folder, wall seconds in all)."""
-    slug = name.replace(", ", "_").replace(" ", "_")
     prev, seconds = None, 0.0
     for i, args in enumerate(plan):
-        out = work / f"ckpt_{slug}_{i}"
+        owner, k = SHARED_STAGES.get((name, i), (name, i))  # a first stage trained once for several variants
+        out = work / f"ckpt_{owner.replace(', ', '_').replace(' ', '_')}_{k}"
         if not (out / "done.json").is_file():
             cmd = ["frontend-eval", "train", *args, "--out", str(out), "--quiet", "--resume"]
             if prev is not None:
@@ -175,7 +187,7 @@ def main() -> None:
     ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
     ap.add_argument("--work", default=str(Path.home() / ".cache" / "frontend-eval" / "cnn-real"))
     ap.add_argument("--out", default=str(ROOT / "results" / "cnn" / "real"))
-    ap.add_argument("--variants", default=None, help="comma-separated variant names (default: all)")
+    ap.add_argument("--variants", default=None, help="semicolon-separated variant names (default: all)")
     ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
     args = ap.parse_args()
     shared, work, out = Path(args.shared), Path(args.work), Path(args.out)

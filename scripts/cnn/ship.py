@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from frontend_eval.models.registry import sha256_of
-from frontend_eval.networks.checkpoint import build_dispnet, load_checkpoint, save_checkpoint
+from frontend_eval.networks.checkpoint import build_network, load_checkpoint, save_checkpoint
 
 KEEP = ("model", "architecture", "resolution", "class_names", "epoch", "step", "training", "data", "init",
         "frontend_eval_version")
@@ -37,7 +37,7 @@ def float16_drift(full: dict, half_path: Path, data_dir: str, sequence: str, fra
     from frontend_eval.datasets import open_dataset
 
     seq = open_dataset(data_dir, size=tuple(full["resolution"])).sequence(sequence)
-    a, b = build_dispnet(full), build_dispnet(load_checkpoint(half_path))
+    a, b = build_network(full), build_network(load_checkpoint(half_path))
     worst = 0.0
     with torch.no_grad():
         for i in frames:
@@ -54,7 +54,7 @@ def write_reference(full: dict, folder: Path) -> None:
     gray = cv2.imread(str(folder / "frame.png"), cv2.IMREAD_UNCHANGED)
     x = torch.from_numpy(gray.astype(np.float32) / 255.0)[None, None].expand(1, 3, *gray.shape).contiguous()
     with torch.no_grad():
-        out = build_dispnet(full)(x)
+        out = build_network(full)(x)
     np.savez_compressed(folder / "reference.npz", inv_depth=out["disp"][0, 0].numpy().astype(np.float16),
                         mask=out["mask"][0, 0].numpy().astype(np.float16))
     print(f"wrote {folder / 'reference.npz'}")

@@ -16,7 +16,7 @@ from torch import nn
 from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.networks.checkpoint import (
-    build_dispnet,
+    build_network,
     load_checkpoint,
     save_checkpoint,
 )
@@ -166,7 +166,7 @@ def test_checkpoint_matches_the_net_run_by_hand(street, depth_net, depth_ckpt):
     pred = make_predictor(f"network:{depth_ckpt}", street)
     assert isinstance(pred, NetworkPredictor)
     assert pred.name == f"network:{depth_ckpt}" and pred.needs_ground_truth is False
-    reloaded = build_dispnet(load_checkpoint(depth_ckpt, model="depth"))
+    reloaded = build_network(load_checkpoint(depth_ckpt, model="depth"))
     for i in range(FRAMES):
         color = street[i].color
         ref = _by_hand(depth_net, color)

@@ -19,7 +19,7 @@ from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.models import registry
 from frontend_eval.models.registry import DEFAULT_KITTI, SHIPPED, resolve_shipped, sha256_of
-from frontend_eval.networks.checkpoint import build_dispnet, load_checkpoint
+from frontend_eval.networks.checkpoint import build_network, load_checkpoint
 from frontend_eval.predictors.factory import make_predictor
 from tests.support.layouts import write_kitti_odometry
 
@@ -35,7 +35,7 @@ def _frame() -> np.ndarray:
 
 
 def _net():
-    return build_dispnet(load_checkpoint(resolve_shipped(DEFAULT_KITTI)))
+    return build_network(load_checkpoint(resolve_shipped(DEFAULT_KITTI)))
 
 
 def _predict(net, gray: np.ndarray) -> dict[str, np.ndarray]:
@@ -137,7 +137,7 @@ def test_other_input_channels_are_named(tmp_path):
     bad = tmp_path / "one_channel.pt"
     torch.save({k: v for k, v in data.items() if k != "path"}, bad)
     with pytest.raises(DataError, match="1 input channels"):
-        build_dispnet(load_checkpoint(bad))
+        build_network(load_checkpoint(bad))
 
 
 def test_damaged_shipped_file_and_corrupt_checkpoints_are_one_line(kitti_folder, tmp_path, monkeypatch):

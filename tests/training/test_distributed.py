@@ -22,7 +22,7 @@ from click.testing import CliRunner
 from frontend_eval.cli.main import main
 
 from frontend_eval.errors import ConfigError
-from frontend_eval.networks.checkpoint import build_dispnet, build_posenet, load_checkpoint
+from frontend_eval.networks.checkpoint import build_network, build_posenet, load_checkpoint
 from frontend_eval.training import TrainingParams, epoch_order, train
 from frontend_eval.training import distributed as dist
 from frontend_eval.training.labels import make_depth_labels
@@ -131,7 +131,7 @@ def test_ddp_checkpoint_loads_and_resumes_in_one_process(street, single, two, tm
     it for epoch 2 exactly as the single-process run went on."""
     root, _ = street
     base, _ = two
-    build_dispnet(load_checkpoint(base / "o" / "epoch_0001.pt"))
+    build_network(load_checkpoint(base / "o" / "epoch_0001.pt"))
     build_posenet(load_checkpoint(base / "o"))
     shutil.copytree(base / "o", tmp_path / "o")
     res = CliRunner().invoke(main, ["train", "--config", str(base / "c.yaml"), "--data", str(root), "--out",

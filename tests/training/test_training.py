@@ -16,7 +16,7 @@ from frontend_eval.cli.main import main
 from frontend_eval.datasets import open_dataset, synthetic
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.evaluation.auc import roc_auc
-from frontend_eval.networks.checkpoint import build_dispnet, build_posenet, load_checkpoint
+from frontend_eval.networks.checkpoint import build_network, build_posenet, load_checkpoint
 from frontend_eval.training import TrainingParams, TrainingWindows, epoch_order, train
 from frontend_eval.training.windows import flip_intrinsics
 
@@ -105,7 +105,7 @@ def test_epoch_order_is_a_seeded_sequence_of_permutations():
 
 
 def _state(path):
-    return {k: v.clone() for k, v in build_dispnet(load_checkpoint(path)).state_dict().items()}
+    return {k: v.clone() for k, v in build_network(load_checkpoint(path)).state_dict().items()}
 
 
 def test_loop_writes_checkpoints_log_and_samples(street, tmp_path):
@@ -262,7 +262,7 @@ def test_trained_folder_serves_the_network_predictor(street, tmp_path):
     seqs = _seqs(street)
     train("depth", seqs, dataclasses.replace(TINY, epochs=1), tmp_path, progress=False)
     pred = make_predictor(f"network:{tmp_path}", seqs[0]).predict_frame(seqs[0], 3)
-    net = build_dispnet(load_checkpoint(tmp_path))
+    net = build_network(load_checkpoint(tmp_path))
     with torch.no_grad():
         out = net(torch.from_numpy(seqs[0][3].color).permute(2, 0, 1)[None])
     np.testing.assert_allclose(pred.inv_depth, out["disp"][0, 0].numpy(), rtol=1e-6, atol=1e-7)
@@ -308,7 +308,7 @@ def test_tiny_network_learns_view_synthesis_and_a_dynamic_mask(street40, static_
     log = train("depth", seqs, ft, tmp_path / "ft", init=tmp_path / "pre", progress=False).log
     err = log["eval_photometric_unweighted"]
     assert err.iloc[-1] < 0.95 * err.iloc[0]
-    net = build_dispnet(load_checkpoint(tmp_path / "ft"))
+    net = build_network(load_checkpoint(tmp_path / "ft"))
     with torch.no_grad():
         img = torch.stack([torch.from_numpy(f.color).permute(2, 0, 1) for f in seqs[0]])
         mask = net(img)["mask"][:, 0].numpy()
