@@ -34,6 +34,7 @@ __all__ = [
     "N_SCALES",
     "check_input_size",
     "crop_like",
+    "from_known_config",
     "init_xavier",
     "probs",
     "scaled_width",
@@ -66,6 +67,14 @@ def init_xavier(module: nn.Module) -> None:
 def crop_like(x: Tensor, ref: Tensor) -> Tensor:
     """x cropped to ref's (H, W) from the top-left (the extra row / column of an upconv is the last one)."""
     return x[:, :, : ref.shape[2], : ref.shape[3]]
+
+
+def from_known_config(cls, d: dict[str, Any], known: set[str]):
+    """``cls(**d)``, a network freshly built from its config; ValueError naming the keys of ``d`` not in ``known``."""
+    unknown = set(d) - set(known)
+    if unknown:
+        raise ValueError(f"{cls.__name__}.from_config: unknown keys {sorted(unknown)}")
+    return cls(**d)
 
 
 def probs(logits: Tensor) -> Tensor:
@@ -213,11 +222,7 @@ class DispNet(nn.Module):
     @classmethod
     def from_config(cls, d: dict[str, Any]) -> DispNet:
         """A freshly initialised DispNet with the architecture described by ``config``."""
-        known = {"width", "heads", "alpha", "beta", "feedback", "in_channels"}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"DispNet.from_config: unknown keys {sorted(unknown)}")
-        return cls(**d)
+        return from_known_config(cls, d, {"width", "heads", "alpha", "beta", "feedback", "in_channels"})
 
     # -- forward ----------------------------------------------------------------------------------------------------
     def activate(self, name: str, x: Tensor) -> Tensor:

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import DataError
-from .dispnet import DISP_ALPHA, DISP_BETA, N_SCALES, check_input_size
+from .dispnet import DISP_ALPHA, DISP_BETA, N_SCALES, check_input_size, from_known_config
 from .espnet import ESPNET_MEAN_BGR, ESPNET_STD_BGR, ESPNetEncoder
 
 __all__ = ["BACKBONE", "ESPDepthNet"]
@@ -84,10 +84,7 @@ class ESPDepthNet(nn.Module):
     @classmethod
     def from_config(cls, d: dict[str, Any]) -> ESPDepthNet:
         """A freshly initialised network with the architecture ``config`` describes."""
-        unknown = set(d) - {"backbone", "heads", "alpha", "beta"}
-        if unknown:
-            raise ValueError(f"ESPDepthNet.from_config: unknown keys {sorted(unknown)}")
-        return cls(**d)
+        return from_known_config(cls, d, {"backbone", "heads", "alpha", "beta"})
 
     def load_encoder(self, path: str | Path) -> None:
         """The encoder's weights from ESPNet's Cityscapes state dict at ``path`` (its ``encoder.*`` tensors, strictly,

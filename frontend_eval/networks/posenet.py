@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from ..geometry import so3_exp
-from .dispnet import init_xavier, scaled_width
+from .dispnet import from_known_config, init_xavier, scaled_width
 
 __all__ = ["POSE_SCALING", "PoseNet", "pose_vec_to_mat", "stack_window"]
 
@@ -94,10 +94,7 @@ class PoseNet(nn.Module):
     @classmethod
     def from_config(cls, d: dict[str, Any]) -> PoseNet:
         """A freshly initialised PoseNet with the architecture described by ``config``."""
-        unknown = set(d) - {"n_sources", "width", "translation_scale", "rotation_scale"}
-        if unknown:
-            raise ValueError(f"PoseNet.from_config: unknown keys {sorted(unknown)}")
-        return cls(**d)
+        return from_known_config(cls, d, {"n_sources", "width", "translation_scale", "rotation_scale"})
 
     def forward(self, x: Tensor) -> Tensor:
         """Relative poses T_{target->source_i} as (B, N, 6) = (tx, ty, tz, wx, wy, wz): the raw prediction times
