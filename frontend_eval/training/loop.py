@@ -349,8 +349,7 @@ def train(
 def _setup(model, sequences, params, out_dir, dev, resume, init, labels):
     """(task, optimiser, precision, GradScaler, (epochs done, steps done, losses.csv rows, init record))."""
     task = _make_task(model, sequences, params, dev, labels)
-    groups = task.param_groups() if hasattr(task, "param_groups") else [{"params": task.parameters()}]
-    optimizer = torch.optim.Adam(groups, lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
+    optimizer = torch.optim.Adam(task.param_groups(), lr=params.learning_rate, betas=(params.adam_beta1, 0.999))
     precision = precision_for(dev, params.amp)
     scaler = precision.scaler()
     if precision.dtype is not None:

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from ..evaluation.segmentation import ConfusionMatrix
 from ..labels import IGNORE_LABEL
 from ..networks.dispnet import DispNet
+from .backbone import param_groups
 from .distributed import shared_denominator, sharing
 from .params import TrainingParams
 from .precision import as_float32, full_precision, to_device
@@ -51,6 +52,10 @@ class SemanticTask:
 
     def parameters(self):
         return list(self.net.parameters())
+
+    def param_groups(self) -> list[dict]:
+        """The optimiser's parameter groups: one, at the learning rate (the semantic DispNet has no pretrained part)."""
+        return param_groups([self.net], self.params)
 
     def architecture(self) -> dict:
         """What a checkpoint must match to initialise this network: its config and label set."""

@@ -58,8 +58,8 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
             "--labels", str(k51 / "predictions" / "mvs_gt_poses")]
     synth = ["--data", str(work / "synth_train"), "--sequences", "street_s31,street_s32", "--labels", "ground-truth",
              "--config", str(CONFIG_SYNTH)]
-    synth4 = ["--data", str(work / "synth_train"), "--labels", "ground-truth", "--config", str(CONFIG_SYNTH),
-              "--epochs", "15"]
+    synth_x4 = ["--data", str(work / "synth_train"), "--labels", "ground-truth", "--epochs", "15"]
+    synth4 = [*synth_x4, "--config", str(CONFIG_SYNTH)]
     synth8 = ["--data", str(work / "synth_train"), "--data", str(work / "synth_train_more"), "--labels",
               "ground-truth", "--labels", "ground-truth", "--config", str(CONFIG_SYNTH), "--epochs", "30"]
     return {
@@ -69,7 +69,7 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
         X4: [synth4, [*both, "--config", str(CONFIG)]],
         "synthetic x8 (3000 steps), then mvs07+turn51": [synth8, [*both, "--config", str(CONFIG)]],
         "mvs07+turn51, no augmentation": [[*both, "--config", str(CONFIG_NOAUG)]],
-        ESP_VARIANT: [[*synth4[:-4], "--config", str(CONFIG_SYNTH_ESP), "--epochs", "15"],
+        ESP_VARIANT: [[*synth_x4, "--config", str(CONFIG_SYNTH_ESP)],
                       [*both, "--config", str(CONFIG_ESP)]],
         MIXED: [synth4, [*both, "--data", str(work / "synth_train"), "--labels", "ground-truth", "--config",
                          str(CONFIG), "--epochs", "24"]],
@@ -77,7 +77,7 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
 
 
 #: Variants that train on turn_51's pseudo-labels: their turn_51 numbers are on frames they trained on.
-TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", "synthetic x4 (1500 steps), then mvs07+turn51",
+TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", X4,
                     "synthetic x8 (3000 steps), then mvs07+turn51", "mvs07+turn51, no augmentation", ESP_VARIANT,
                     MIXED)
 
@@ -92,12 +92,17 @@ def synth_data(work: Path) -> None:
                                 str(seed), str(work / folder)], check=True, stdout=subprocess.DEVNULL)
 
 
+def slug(name: str) -> str:
+    """A variant's name as a folder-name part."""
+    return name.replace(", ", "_").replace(" ", "_")
+
+
 def train_variant(name: str, plan: list[list[str]], work: Path) -> tuple[Path, float]:
     """Train every stage of a variant (kept when done already): -> (last checkpoint folder, wall seconds in all)."""
     prev, seconds = None, 0.0
     for i, args in enumerate(plan):
         owner, k = SHARED_STAGES.get((name, i), (name, i))  # a first stage trained once for several variants
-        out = work / f"ckpt_{owner.replace(', ', '_').replace(' ', '_')}_{k}"
+        out = work / f"ckpt_{slug(owner)}_{k}"
         if not (out / "done.json").is_file():
             cmd = ["frontend-eval", "train", *args, "--out", str(out), "--quiet", "--resume"]
             if prev is not None:
@@ -125,11 +130,10 @@ def espnet_config(work: Path, q: float) -> Path:
 def evaluate(predictor: str, label: str, shared: Path, work: Path, settings=SETTINGS,
              config: Path | None = None) -> pd.DataFrame:
     """The settings with ``predictor`` on 07 (held-out snippets only) and turn_51, one row per snippet."""
-    slug = label.replace(", ", "_").replace(" ", "_")
     parts = []
     for seq, folder in (("07", "kitti_odometry_07"), ("turn_51", "kitti_odometry_sample")):
-        out = run(work / f"run_{slug}_{seq}", shared / "data" / folder, predictor, "frontend", ",".join(settings),
-                  config)
+        out = run(work / f"run_{slug(label)}_{seq}", shared / "data" / folder, predictor, "frontend",
+                  ",".join(settings), config)
         d = snippets(out, prior=label)
         if seq == "07":
             d = d[d.start >= HELD_OUT_START]
