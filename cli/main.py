@@ -12,6 +12,7 @@ from .common import log_to_terminal
 from .evaluate_cmd import evaluate
 from .info_cmd import info
 from .predict_cmd import predict
+from .pseudo_labels_cmd import pseudo_labels
 from .run_cmd import compare, run, table
 from .synth_cmd import synth
 from .track_cmd import track
@@ -40,6 +41,7 @@ main.add_command(table)
 main.add_command(compare)
 main.add_command(train)
 main.add_command(predict)
+main.add_command(pseudo_labels)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

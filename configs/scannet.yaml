@@ -114,6 +114,8 @@ training:  # How `frontend-eval train` trains (the networks run at the dataset's
   mask_weight: 0.2  # cross-entropy of the mask toward all-ones, per scale; W < 1 only where sum_j e_j > this (SfMLearner's KITTI 0.2)
   smooth_weight: 0.001  # edge-aware smoothness of mean-normalised inverse depth at scale 0, halved per scale
   ssim_weight: 0.0  # share of (1-SSIM)/2 in the photometric error, the rest L1 (0 = SfMLearner, 0.85 = monodepth2)
+  min_reprojection: false  # photometric: per pixel the smallest error over the sources instead of their sum (monodepth2's minimum reprojection: a pixel occluded in one source is not blamed for it)
+  automask: false  # photometric, with min_reprojection: leave out the pixels no warp explains better than no motion (monodepth2's auto-masking: a car moving with the camera, a still camera)
   translation_scale: 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn; see PoseNet)
   rotation_scale: 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
   flip: true  # augment by mirroring windows left-right with probability 0.5 (cx mirrored too)

@@ -49,6 +49,8 @@ class LossWeights:
     mask_weight: float = 0.2  # cross-entropy of the outlier mask toward all-ones, per scale (SfMLearner's KITTI 0.2)
     ssim_weight: float = 0.0  # share of (1-SSIM)/2 in the photometric error, rest is L1; 0 = SfMLearner,
     #                           0.85 = monodepth2
+    min_reprojection: bool = False  # per pixel the smallest error over the sources, not their sum (monodepth2)
+    automask: bool = False  # with min_reprojection: only pixels the warp explains better than no motion (monodepth2)
 
     def __post_init__(self) -> None:
         """Reject negative weights and an ssim_weight outside [0, 1]."""
@@ -121,6 +123,29 @@ def photometric_loss(target: Tensor, warped: Tensor, valid: Tensor, mask: Tensor
     return (v * mask * err).sum() / v.sum().clamp_min(1.0)
 
 
+def min_reprojection_loss(target: Tensor, sources: Sequence[Tensor], warps: Sequence[tuple[Tensor, Tensor]],
+                          mask: Tensor, ssim_weight: float = 0.0, automask: bool = False, denominator=None) -> Tensor:
+    """Monodepth2's eq. 4 with its auto-mask (Godard et al. 2019, §3.3): L_pho = sum_{p in V} W(p) min_j e_j(p) / |V|,
+    e_j the error of source j's warp (``photometric_error``), V the pixels some warp reaches and, with ``automask``,
+    whose min_j e_j is below min_j e(I_t, I_j), the error of no motion at all.
+
+    target (B,C,H,W); sources: the unwarped source images; warps: their (warped, valid) from ``inverse_warp``; mask
+    W (B,1,H,W); ``denominator``: as in ``photometric_loss``."""
+    errs = torch.cat([photometric_error(target, w, ssim_weight) for w, _ in warps], 1)  # (B,N,H,W)
+    valid = torch.cat([v for _, v in warps], 1)
+    big = torch.finfo(errs.dtype).max
+    best = torch.where(valid, errs, torch.full_like(errs, big)).amin(1, keepdim=True)
+    keep = valid.any(1, keepdim=True)
+    if automask:
+        still = torch.cat([photometric_error(target, s, ssim_weight) for s in sources], 1).amin(1, keepdim=True)
+        keep = keep & (best < still)
+    v = keep.to(errs.dtype)
+    best = torch.where(keep, best, torch.zeros_like(best))
+    if denominator is not None:
+        return (v * mask * best).sum() / denominator(v.sum(), 1.0)
+    return (v * mask * best).sum() / v.sum().clamp_min(1.0)
+
+
 def mask_regulariser(mask: Tensor) -> Tensor:
     """Cross-entropy toward the all-ones mask, mean_p -log(clamp(W(p), 1e-6, 1)) (SfMLearner's explainability reg.)."""
     return -torch.log(mask.clamp(MASK_EPS, 1.0)).mean()
@@ -175,10 +200,14 @@ def total_loss(
             raise ValueError(f"total_loss: scale {s}: inv_depth {tuple(d.shape)} / mask {tuple(m.shape)} "
                              f"vs image {tuple(tgt.shape)}")
         Ks = pyramid_intrinsics(K, s)
-        photo = zero
-        for j, src in enumerate(srcs):
-            warped, valid = inverse_warp(src, d, T[:, j], Ks)
-            photo = photo + photometric_loss(tgt, warped, valid, m, weights.ssim_weight, denominator)
+        if weights.min_reprojection:
+            photo = min_reprojection_loss(tgt, srcs, [inverse_warp(src, d, T[:, j], Ks) for j, src in enumerate(srcs)],
+                                          m, weights.ssim_weight, weights.automask, denominator)
+        else:
+            photo = zero
+            for j, src in enumerate(srcs):
+                warped, valid = inverse_warp(src, d, T[:, j], Ks)
+                photo = photo + photometric_loss(tgt, warped, valid, m, weights.ssim_weight, denominator)
         reg = mask_regulariser(m)
         smooth = smoothness_loss(d, tgt)
         total = total + photo + weights.mask_weight * reg + weights.smooth_weight / 2**s * smooth

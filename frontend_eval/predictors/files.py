@@ -36,7 +36,7 @@ from ..errors import DataError
 from .base import FramePrediction, Predictor, softmax
 
 __all__ = ["DEPTH_KINDS", "FilesPredictor", "frame_files", "read_class_probs", "read_inv_depth", "read_mask",
-           "resize_map", "write_frame"]
+           "resize_map", "save_npy", "write_frame"]
 
 DEPTH_KINDS = ("_invdepth.npy", "_depth.npy", "_depth.png")
 MASK_KINDS = ("_mask.npy", "_mask.png")
@@ -162,18 +162,24 @@ class FilesPredictor(Predictor):
                              f"or frame files (000000_invdepth.npy, ...) directly in {self.directory}")
 
     def layout(self, sequence: Sequence) -> tuple[Path, str, str | None, bool]:
-        """(folder, depth suffix, mask suffix or None, has probs), decided from frame 0's files."""
+        """(folder, depth suffix, mask suffix or None, has probs), decided from frame 0's files (from the first
+        frame that has any, in a pseudo-label folder whose first frames got no label)."""
         if sequence.name in self._layout:
             return self._layout[sequence.name]
         folder = self.folder(sequence)
-        depth = next((s for s in DEPTH_KINDS if (folder / f"000000{s}").is_file()), None)
+        stem = "000000"
+        depth = next((s for s in DEPTH_KINDS if (folder / f"{stem}{s}").is_file()), None)
         if depth is None:
-            raise DataError(folder / f"000000{DEPTH_KINDS[0]}",
-                            "prediction file is missing (also looked for "
-                            f"{', '.join('000000' + s for s in DEPTH_KINDS[1:])})")
+            found = sorted(p.name for s in DEPTH_KINDS for p in folder.glob(f"[0-9][0-9][0-9][0-9][0-9][0-9]{s}"))
+            if not found:
+                raise DataError(folder / f"000000{DEPTH_KINDS[0]}",
+                                "prediction file is missing (also looked for "
+                                f"{', '.join('000000' + s for s in DEPTH_KINDS[1:])})")
+            stem = found[0][:6]
+            depth = next(s for s in DEPTH_KINDS if found[0].endswith(s))
         mask_kinds = MASK_KINDS + (("_conf.npy",) if self.mask_from_conf else ())
-        mask = next((s for s in mask_kinds if (folder / f"000000{s}").is_file()), None)
-        probs = (folder / f"000000{PROBS_KIND}").is_file()
+        mask = next((s for s in mask_kinds if (folder / f"{stem}{s}").is_file()), None)
+        probs = (folder / f"{stem}{PROBS_KIND}").is_file()
         self._layout[sequence.name] = (folder, depth, mask, probs)
         return self._layout[sequence.name]
 
@@ -249,7 +255,7 @@ def frame_files(folder: Path, index: int, probs: bool) -> list[Path]:
     return out + [folder / f"{stem}{PROBS_KIND}"] if probs else out
 
 
-def _save_npy(path: Path, array) -> None:
+def save_npy(path: Path, array) -> None:
     """np.save ``array`` (float32) to ``path`` atomically."""
     atomic_write(path, lambda f: np.save(f, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False))
 
@@ -260,10 +266,10 @@ def write_frame(folder: Path, index: int, inv_depth, inlier_prob, class_probs) -
     complete); a stale _probs.npy of the frame is removed when there are none."""
     paths = frame_files(folder, index, class_probs is not None)
     if class_probs is not None:
-        _save_npy(paths[2], class_probs)
+        save_npy(paths[2], class_probs)
     else:
         stale = folder / f"{int(index):06d}{PROBS_KIND}"
         if stale.exists():
             stale.unlink()
-    _save_npy(paths[1], inlier_prob)
-    _save_npy(paths[0], inv_depth)
+    save_npy(paths[1], inlier_prob)
+    save_npy(paths[0], inv_depth)

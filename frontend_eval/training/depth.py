@@ -26,6 +26,8 @@ class DepthTask:
     """Networks, one optimiser step and the per-epoch evaluation of depth + mask training on ``data`` windows."""
 
     model = "depth"
+    #: What an --init checkpoint may lack: a label-supervised depth checkpoint has no PoseNet (it starts afresh).
+    optional_at_init = ("pose_architecture",)
     log_columns = ("total", "photometric", "mask", "smooth", "eval_photometric_unweighted", "eval_mask_mean",
                    "eval_mask_auc_dynamic")
 
@@ -35,7 +37,8 @@ class DepthTask:
         self.pose = PoseNet(data.window - 1, params.width, translation_scale=params.translation_scale,
                             rotation_scale=params.rotation_scale).to(device)
         self.weights = LossWeights(smooth_weight=params.smooth_weight, mask_weight=params.mask_weight,
-                                   ssim_weight=params.ssim_weight)
+                                   ssim_weight=params.ssim_weight, min_reprojection=params.min_reprojection,
+                                   automask=params.automask)
         n = len(data)
         self.eval_indices = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(EVAL_WINDOWS, n))})
 
@@ -58,9 +61,11 @@ class DepthTask:
                 "pose_state_dict": {k: v.detach().cpu() for k, v in self.pose.state_dict().items()}}
 
     def load(self, data: dict) -> None:
-        """Weights from a checkpoint written by ``checkpoint_content``."""
+        """Weights from a checkpoint written by ``checkpoint_content`` (or, to initialise from, a label-supervised
+        depth checkpoint: the depth network only, the PoseNet keeps its random weights)."""
         self.depth.load_state_dict(data["state_dict"])
-        self.pose.load_state_dict(data["pose_state_dict"])
+        if data.get("pose_state_dict") is not None:
+            self.pose.load_state_dict(data["pose_state_dict"])
 
     def train(self, mode: bool = True) -> None:
         self.depth.train(mode)

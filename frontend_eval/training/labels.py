@@ -47,6 +47,10 @@ class GroundTruthDepthLabels:
         inv = np.where(ok, 1.0 / np.where(ok, depth, 1.0), 0.0).astype(np.float32)
         return inv, ok.astype(np.float32)
 
+    def labelled(self, sequence: Sequence) -> np.ndarray:
+        """(N,) bool: the valid frames (every frame with depth has a label)."""
+        return np.asarray(sequence.valid, bool)
+
 
 class FileDepthLabels:
     """Labels from ``files`` predictor folders: ``<frame>_invdepth.npy`` (or _depth.npy/.png) and, when present,
@@ -63,9 +67,27 @@ class FileDepthLabels:
     def _conf_path(self, sequence: Sequence, index: int) -> Path:
         return self._files.folder(sequence) / f"{int(index):06d}_conf.npy"
 
+    def unlabelled(self, sequence: Sequence) -> dict[int, str]:
+        """Frame -> why it has no label, as the folder's pseudo-label manifest records it (``frontend-eval
+        pseudo-labels``: frames whose poses or plane sweep failed); {} for other folders, where every frame has one."""
+        from ..mvs.pseudo_labels import unlabelled_frames
+
+        return unlabelled_frames(self._files.folder(sequence))
+
+    def labelled(self, sequence: Sequence) -> np.ndarray:
+        """(N,) bool: the valid frames that have a label."""
+        keep = np.asarray(sequence.valid, bool).copy()
+        skip = [i for i in self.unlabelled(sequence) if 0 <= i < len(keep)]
+        keep[skip] = False
+        return keep
+
     def check(self, sequence: Sequence) -> None:
-        """DataError naming the first missing label file of the sequence's valid frames; the first one is read."""
-        valid = np.flatnonzero(np.asarray(sequence.valid, bool))
+        """DataError naming the first missing label file of the sequence's labelled frames (or saying that none is
+        labelled); the first one is read."""
+        valid = np.flatnonzero(self.labelled(sequence))
+        if not len(valid):
+            raise DataError(self._files.folder(sequence), f"no valid frame of {sequence.name!r} has a label "
+                                                          f"(its pseudo-label manifest says why)")
         has_conf = self._conf_path(sequence, int(valid[0])).is_file()
         for i in valid:
             paths = self._files.files(sequence, int(i))[:1] + ([self._conf_path(sequence, int(i))] if has_conf else [])
@@ -165,8 +187,9 @@ class DepthLabelFrames:
             raise ValueError(f"{len(self.labels)} label sources for {len(self.sequences)} sequences")
         for s, lab in zip(self.sequences, self.labels):
             lab.check(s)
-        self.frames: list[tuple[int, int]] = [(si, int(fi)) for si, s in enumerate(self.sequences)
-                                              for fi in np.flatnonzero(np.asarray(s.valid, bool))]
+        self.frames: list[tuple[int, int]] = [(si, int(fi)) for si, (s, lab) in
+                                              enumerate(zip(self.sequences, self.labels))
+                                              for fi in np.flatnonzero(lab.labelled(s))]
         if not self.frames:
             raise DataError(self.sequences[0].root, "no valid frames to train on")
         self.cache = FrameCache(self.sequences, cache_capacity)

@@ -204,8 +204,10 @@ def _check_resumable(saved: dict, model: str, params: TrainingParams, size: tupl
 
 
 def _check_initialisable(saved: dict, task, path: str) -> None:
-    """DataError naming the checkpoint when its networks differ from the ones this run trains."""
-    diffs = [f"{key} {saved.get(key)!r} vs {v!r}" for key, v in task.architecture().items() if saved.get(key) != v]
+    """DataError naming the checkpoint when its networks differ from the ones this run trains (a network the
+    checkpoint lacks and the task lists in ``optional_at_init`` starts from random weights instead)."""
+    diffs = [f"{key} {saved.get(key)!r} vs {v!r}" for key, v in task.architecture().items()
+             if saved.get(key) != v and not (saved.get(key) is None and key in task.optional_at_init)]
     if diffs:
         raise DataError(path, "cannot initialise this run from it: its networks differ in " + "; ".join(diffs)
                               + " (set training.width and training.backbone to the checkpoint's, or train from "
@@ -303,6 +305,10 @@ def _start(model: str, task, params: TrainingParams, optimizer, out_dir: Path, r
         if init_saved is not None:
             _check_initialisable(init_saved, task, init_saved["path"])
             task.load(init_saved)
+            for key in task.optional_at_init:
+                if init_saved.get(key) is None:
+                    log.info("%s has no %s: that network starts from random weights", init_saved["path"],
+                             key.replace("_architecture", "").replace("_", " ") + " network")
             init_info = _init_record(init_saved)
             log.info("initialised from %s (epoch %s, step %s)", init_saved["path"], init_saved["epoch"],
                      init_saved["step"])

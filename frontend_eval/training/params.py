@@ -47,6 +47,8 @@ _RULES = (
     ("pretrained_lr_scale", lambda v: not (math.isfinite(v) and 0 <= v <= 1), "in [0, 1]"),
     ("workers", lambda v: isinstance(v, bool) or not isinstance(v, int) or v < 0, "an integer >= 0"),
     ("amp", lambda v: not isinstance(v, bool), "true or false"),
+    ("min_reprojection", lambda v: not isinstance(v, bool), "true or false"),
+    ("automask", lambda v: not isinstance(v, bool), "true or false"),
 )
 
 
@@ -67,6 +69,11 @@ class TrainingParams:
     smooth_weight: float = 1e-3  # edge-aware smoothness of mean-normalised inverse depth at scale 0, halved per scale
     ssim_weight: float = 0.0  # share of (1-SSIM)/2 in the photometric error, the rest L1 (0 = SfMLearner,
     #                           0.85 = monodepth2)
+    min_reprojection: bool = False  # photometric: per pixel the smallest error over the sources instead of their sum
+    #                                 (monodepth2's minimum reprojection: a pixel occluded in one source is not
+    #                                 blamed for it)
+    automask: bool = False  # photometric, with min_reprojection: leave out the pixels no warp explains better than
+    #                         no motion (monodepth2's auto-masking: a car moving with the camera, a still camera)
     translation_scale: float = 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn;
     #                                 see PoseNet)
     rotation_scale: float = 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
@@ -93,4 +100,7 @@ class TrainingParams:
     def __post_init__(self) -> None:
         """Reject values the training loop cannot use, naming the key."""
         check_rules(self, _RULES, "training.{name} must be {rule}, got {value!r}")
+        if self.automask and not self.min_reprojection:
+            raise ValueError("training.automask needs training.min_reprojection: true (the auto-mask compares the "
+                             "smallest reprojection error with the smallest error of no motion)")
 

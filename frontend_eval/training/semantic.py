@@ -41,6 +41,7 @@ class SemanticTask:
     """Network, one optimiser step and the per-epoch evaluation of semantic training on ``data`` frames."""
 
     model = "semantic"
+    optional_at_init: tuple[str, ...] = ()  # every network an --init checkpoint must have
     log_columns = ("total", "cross_entropy", "pixel_accuracy", "eval_miou", "eval_pixel_accuracy")
 
     def __init__(self, data: LabelledFrames, params: TrainingParams, device: torch.device):

@@ -55,6 +55,7 @@ class LabelledDepthTask:
     """Network, one optimiser step and the per-epoch evaluation of label-supervised depth + mask training."""
 
     model = "depth"
+    optional_at_init: tuple[str, ...] = ()  # every network an --init checkpoint must have
     log_columns = ("total", "silog", "mask", "eval_silog", "eval_abs_rel", "eval_mask_mean", "eval_mask_auc_wrong")
 
     def __init__(self, data: DepthLabelFrames, params: TrainingParams, device: torch.device):

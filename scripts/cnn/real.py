@@ -6,7 +6,9 @@ frames none of them trained on, and write results/cnn/real (tables, per-snippet 
 
 Held out: KITTI 07 frames 100-159 (every 5-frame snippet starting at frame >= 100: 56 snippets) and all of turn_51
 (``kitti_odometry_sample``, 47 snippets); the variants train on 07 frames 0-99 only (pseudo-labels: the shared MVS
-prior of those frames) and, where named, on synthetic streets (``synth``, exact depth). ``--shipped`` also runs the
+prior of those frames) and, where named, on synthetic streets (``synth``, exact depth), on the colour city street
+(pseudo-labels made here by ``frontend-eval pseudo-labels``: ORB poses, no ground truth) or self-supervised on the
+real video (07 frames 0-99, turn_51, the city street). ``--shipped`` also runs the
 shipped ``network:kitti-small`` (float16), the model the tables report first. orb_short, the constant-depth floor and
 the MVS prior are read from results/real's per-snippet CSVs (the same code, the same snippets).
 Run it alone on the machine: trainings take ~8 min each on 2 cores, each evaluation ~2 min.
@@ -44,8 +46,14 @@ CONFIG_SYNTH_ESP = ROOT / "scripts" / "cnn" / "train_synthetic_labels_espnet.yam
 ESP_VARIANT = "ESPNet encoder, synthetic x4 (1500 steps), then mvs07+turn51"
 X4 = "synthetic x4 (1500 steps), then mvs07+turn51"
 MIXED = "synthetic x4 (1500 steps), then mvs07+turn51 mixed with the synthetic streets (2400 steps)"
+CITY = "synthetic x4 (1500 steps), then mvs07+turn51+city (ORB-pose pseudo-labels)"
+SELFSUP = "synthetic x4 (1500 steps), then mvs07+turn51, then self-supervised on real video (600 steps)"
+X4_NOAUG = "synthetic x4 (1500 steps), then mvs07+turn51, no augmentation"
+CONFIG_SELFSUP = ROOT / "scripts" / "cnn" / "train_kitti_selfsup.yaml"
+CITY_FOLDER = "kitti_unlabelled_city"
 #: (variant, stage) -> (variant, stage) whose checkpoint folder it is: the same command, trained once.
-SHARED_STAGES = {(MIXED, 0): (X4, 0)}
+SHARED_STAGES = {(MIXED, 0): (X4, 0), (CITY, 0): (X4, 0), (SELFSUP, 0): (X4, 0), (SELFSUP, 1): (X4, 1),
+                 (X4_NOAUG, 0): (X4, 0)}
 
 
 def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
@@ -62,6 +70,8 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
     synth4 = [*synth_x4, "--config", str(CONFIG_SYNTH)]
     synth8 = ["--data", str(work / "synth_train"), "--data", str(work / "synth_train_more"), "--labels",
               "ground-truth", "--labels", "ground-truth", "--config", str(CONFIG_SYNTH), "--epochs", "30"]
+    city = shared / "data" / CITY_FOLDER
+    video = ["--data", str(k07), "--data", str(k51), "--data", str(city), "--frames", f"07=0:{HELD_OUT_START}"]
     return {
         "mvs07": [[*mvs07, "--config", str(CONFIG)]],
         "mvs07+turn51": [[*both, "--config", str(CONFIG)]],
@@ -73,13 +83,24 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
                       [*both, "--config", str(CONFIG_ESP)]],
         MIXED: [synth4, [*both, "--data", str(work / "synth_train"), "--labels", "ground-truth", "--config",
                          str(CONFIG), "--epochs", "24"]],
+        CITY: [synth4, [*both, "--data", str(city), "--labels", str(work / "pseudo_labels_city"), "--config",
+                        str(CONFIG)]],
+        SELFSUP: [synth4, [*both, "--config", str(CONFIG)], [*video, "--config", str(CONFIG_SELFSUP)]],
+        X4_NOAUG: [synth4, [*both, "--config", str(CONFIG_NOAUG)]],
     }
 
 
 #: Variants that train on turn_51's pseudo-labels: their turn_51 numbers are on frames they trained on.
 TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", X4,
                     "synthetic x8 (3000 steps), then mvs07+turn51", "mvs07+turn51, no augmentation", ESP_VARIANT,
-                    MIXED)
+                    MIXED, CITY, SELFSUP, X4_NOAUG)
+
+
+def pseudo_labels(shared: Path, work: Path) -> None:
+    """Depth pseudo-labels of the colour city street (no ground truth there): `frontend-eval pseudo-labels`, plane
+    sweep over each frame's two neighbours with ORB poses (resumes when the folder exists)."""
+    subprocess.run(["frontend-eval", "pseudo-labels", "--data", str(shared / "data" / CITY_FOLDER), "--out",
+                    str(work / "pseudo_labels_city"), "--quiet"], check=True)
 
 
 def synth_data(work: Path) -> None:
@@ -200,6 +221,8 @@ def main() -> None:
     synth_data(work)
     plans = stages(shared, work)
     names = [n.strip() for n in args.variants.split(";")] if args.variants else list(plans)
+    if CITY in names:
+        pseudo_labels(shared, work)
     rows, walls = [], []
     for name in names:
         ckpt, seconds = train_variant(name, plans[name], work)

@@ -13,6 +13,7 @@ from frontend_eval.networks.losses import (
     dssim,
     inverse_warp,
     mask_regulariser,
+    min_reprojection_loss,
     photometric_loss,
     smoothness_loss,
     ssim,
@@ -214,6 +215,45 @@ def test_total_loss_combination_matches_terms():
         total_loss(img, srcs, inv, masks[:1], T, K, w)
     with pytest.raises(ValueError):
         LossWeights(ssim_weight=1.5)
+
+
+def _row(*values):
+    return torch.tensor(values, dtype=DT).reshape(1, 1, 1, -1)
+
+
+def test_min_reprojection_and_automask_hand_values():
+    """Target 0, so each error is the warped value. Two sources, four pixels; source 1 does not reach pixel 3:
+    min_j e_j = [0.1, 0.1, 0.2, 0.9] over all 4 pixels (mean 0.325). The unwarped sources' errors are
+    [0.05, 1, 1, 0.5]: the auto-mask keeps pixels 1 and 2 only (0.15); W = [1, 1, 0.5, 1] halves pixel 2."""
+    tgt = _row(0, 0, 0, 0)
+    warps = [(_row(0.1, 0.5, 0.2, 0.0), _row(1, 1, 1, 0).bool()), (_row(0.3, 0.1, 0.4, 0.9), _row(1, 1, 1, 1).bool())]
+    sources = [_row(0.05, 1, 1, 1), _row(1, 1, 1, 0.5)]
+    ones = torch.ones_like(tgt)
+    assert min_reprojection_loss(tgt, sources, warps, ones).item() == pytest.approx(0.325)
+    assert min_reprojection_loss(tgt, sources, warps, ones, automask=True).item() == pytest.approx(0.15)
+    w = _row(1, 1, 0.5, 1)
+    assert min_reprojection_loss(tgt, sources, warps, w, automask=True).item() == pytest.approx((0.1 + 0.1) / 2)
+    none = [(x, torch.zeros_like(v)) for x, v in warps]
+    assert min_reprojection_loss(tgt, sources, none, ones).item() == 0.0
+
+
+def test_total_loss_with_min_reprojection_is_its_per_scale_sum():
+    torch.manual_seed(3)
+    img, K = _scene()
+    srcs = [torch.rand_like(img), torch.rand_like(img)]
+    inv = [0.2 + torch.rand(2, 1, 16 >> s, 24 >> s, dtype=DT) for s in range(2)]
+    masks = [torch.rand(2, 1, 16 >> s, 24 >> s, dtype=DT) for s in range(2)]
+    T = pose_vec_to_mat(0.05 * torch.randn(2, 2, 6, dtype=DT))
+    w = LossWeights(smooth_weight=0.0, mask_weight=0.0, ssim_weight=0.85, min_reprojection=True, automask=True)
+    total, parts = total_loss(img, srcs, inv, masks, T, K, w)
+    expected, tgt, ss = 0.0, img, srcs
+    for s in range(2):
+        if s:
+            tgt, ss = downsample(tgt), [downsample(x) for x in ss]
+        warps = [inverse_warp(ss[j], inv[s], T[:, j], pyramid_intrinsics(K, s)) for j in range(2)]
+        expected += min_reprojection_loss(tgt, ss, warps, masks[s], 0.85, True)
+    torch.testing.assert_close(total, expected)
+    torch.testing.assert_close(parts["photometric"], expected)
 
 
 def test_gradients_flow_to_inv_depth_pose_and_mask():

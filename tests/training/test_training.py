@@ -191,6 +191,31 @@ def test_init_starts_from_a_checkpoints_weights(street, tmp_path):
         train("semantic", seqs, one, tmp_path / "s", init=tmp_path / "pre", progress=False)
 
 
+def test_a_label_trained_depth_network_initialises_view_synthesis_training(street, tmp_path, caplog):
+    """--init from a label-supervised checkpoint (no PoseNet): the depth network starts at its weights (within
+    one Adam step), the PoseNet from random weights, and the log says so; monodepth2's losses train too."""
+    import logging
+
+    seqs = _seqs(street)
+    labelled = dataclasses.replace(TINY, epochs=1, steps_per_epoch=1, supervision="labels")
+    from frontend_eval.training.labels import GroundTruthDepthLabels
+
+    train("depth", seqs, labelled, tmp_path / "lab", progress=False, labels=GroundTruthDepthLabels())
+    assert load_checkpoint(tmp_path / "lab").get("pose_state_dict") is None
+    one = dataclasses.replace(TINY, epochs=1, steps_per_epoch=1, ssim_weight=0.85, min_reprojection=True,
+                              automask=True)
+    with caplog.at_level(logging.INFO, logger="frontend_eval"):
+        res = train("depth", seqs, one, tmp_path / "ft", init=tmp_path / "lab", progress=False)
+    assert res.steps == 1 and "has no pose network: that network starts from random weights" in caplog.text
+    pre, ft = _state(tmp_path / "lab" / "last.pt"), _state(tmp_path / "ft" / "last.pt")
+    for k, v in pre.items():
+        if v.dtype.is_floating_point and v.numel() > 16:
+            assert (ft[k] - v).abs().max() <= 1.01 * one.learning_rate, k
+    build_posenet(load_checkpoint(tmp_path / "ft"))
+    with pytest.raises(ValueError, match="automask needs training.min_reprojection"):
+        TrainingParams(automask=True)
+
+
 def test_bad_training_config_is_named(tmp_path, street):
     """A bad training value in the YAML: exit 2 naming the key."""
     cfg = tmp_path / "c.yaml"

@@ -1,0 +1,1 @@
+"""Multi-view stereo: plane-sweep depth pseudo-labels for training on unlabelled video."""
