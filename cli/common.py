@@ -68,6 +68,11 @@ def terminal_log(level: int = logging.INFO, prefix: str = "") -> Iterator[None]:
         handler.prefix = ""
 
 
+#: ``--kind``: the dataset layout, for every command that opens a dataset folder.
+kind_option = click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
+                           help="Dataset layout (auto-detected from the folder when omitted).")
+
+
 def fail(message: str) -> None:
     """Print one error line to stderr and exit with status 2 (bad input)."""
     click.echo(f"error: {message}", err=True)

@@ -6,13 +6,12 @@ import json
 
 import click
 
-from .common import handle_errors
+from .common import handle_errors, kind_option
 
 
 @click.command()
 @click.argument("root", type=click.Path(file_okay=False, path_type=str))
-@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
-              help="Dataset layout; auto-detected from the folder when omitted.")
+@kind_option
 @click.option("--height", type=int, default=None, help="Working image height (default: 128 KITTI, 240 ScanNet/TUM).")
 @click.option("--width", type=int, default=None, help="Working image width (default: 416 KITTI, 320 ScanNet/TUM).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from .common import handle_errors, open_sequences
+from .common import handle_errors, kind_option, open_sequences
 
 PREDICTION_JSON = "prediction.json"
 
@@ -79,8 +79,7 @@ def _write_frames(predictor, seq, todo: list[int], chunk: int, has_probs: bool, 
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name (kitti, scannet, synthetic); default by dataset kind. Its "
                    "dataset.height/width must be the network's training resolution.")
-@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
-              help="Dataset layout (auto-detected when omitted).")
+@kind_option
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda (cuda:N).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
               help="Frames per batched forward pass [default: the network predictor's, 8]. Batched outputs agree "

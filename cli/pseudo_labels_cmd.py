@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import click
 
-from .common import handle_errors, open_sequences
+from .common import handle_errors, kind_option, open_sequences
 
 
 @click.command("pseudo-labels")
@@ -16,8 +16,7 @@ from .common import handle_errors, open_sequences
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name; its dataset.height/width is the labels' resolution (the network's "
                    "training resolution). Default: the preset of the folder's kind.")
-@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
-              help="Dataset layout (auto-detected when omitted).")
+@kind_option
 @click.option("--poses", type=click.Choice(["orb", "ground-truth"]), default="orb", show_default=True,
               help="The windows' poses: ORB features (no ground truth), or the sequence's ground truth (to measure "
                    "what the ORB poses cost).")

@@ -10,7 +10,7 @@ import click
 from frontend_eval.evaluation.protocols import Method, Protocol
 from frontend_eval.frontend.settings import SETTINGS
 
-from .common import command_line, handle_errors, terminal_log
+from .common import command_line, handle_errors, kind_option, terminal_log
 
 
 @click.command()
@@ -18,8 +18,7 @@ from .common import command_line, handle_errors, terminal_log
               help="YAML config or preset (kitti, scannet, synthetic); default by dataset kind.")
 @click.option("--data", "root", type=click.Path(file_okay=False, path_type=str), default=None,
               help="Dataset folder (default: the embedded synthetic street and room sets).")
-@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
-              help="Dataset layout (auto-detected when omitted).")
+@kind_option
 @click.option("--sequences", default=None, help="Comma-separated sequence names (default: all).")
 @click.option("--settings", default=",".join(SETTINGS), show_default=True, help="Comma-separated ablation settings.")
 @click.option("--methods", default=None,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import handle_errors
+from .common import handle_errors, kind_option
 
 
 @click.command()
@@ -18,8 +18,7 @@ from .common import handle_errors
                    "constant:METRES (every pixel at one depth: the floor a prior must beat).")
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name (kitti, scannet, synthetic); default by dataset kind.")
-@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
-              help="Dataset layout (auto-detected when omitted).")
+@kind_option
 @click.option("--start", type=click.IntRange(min=0), default=0, show_default=True, help="First frame.")
 @click.option("--frames", type=click.IntRange(min=2), default=None, help="Number of frames (default: to the end).")
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda (cuda:N).")

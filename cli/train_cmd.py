@@ -9,7 +9,7 @@ import click
 
 from frontend_eval.errors import ConfigError
 
-from .common import EXIT_BAD_INPUT, handle_errors, open_sequences
+from .common import EXIT_BAD_INPUT, handle_errors, kind_option, open_sequences
 
 
 @click.command()
@@ -18,8 +18,7 @@ from .common import EXIT_BAD_INPUT, handle_errors, open_sequences
 @click.option("--data", "roots", type=click.Path(file_okay=False, path_type=str), required=True, multiple=True,
               help="Dataset folder; repeat it to train on several (they must share the working resolution).")
 @click.option("--sequences", default=None, help="Comma-separated sequence names (default: all in the folder).")
-@click.option("--kind", type=click.Choice(["kitti_odometry", "kitti_raw", "scannet", "tum"]), default=None,
-              help="Dataset layout (auto-detected when omitted).")
+@kind_option
 @click.option("--model", type=click.Choice(["depth", "semantic"]), default="depth", show_default=True,
               help="depth: inverse depth + outlier mask from monocular video (self-supervised); "
                    "semantic: class logits from labelled frames (supervised).")

@@ -1,7 +1,7 @@
 """How good must a depth prior be for the front-end to reach orb_short on KITTI 07's held-out frames? Priors between
 the shipped network and the shared MVS prior (made with the true poses), blended in log inverse depth, against the
-front-end's Zhou ATE; and how far the prior's standard deviation (frontend.keyframe.sigma0_ratio) can make up for the shipped
-network's error. Writes results/cnn/real/prior_quality.{md,csv,png}.
+front-end's Zhou ATE; and how far the prior's standard deviation (frontend.keyframe.sigma0_ratio) can make up for
+the shipped network's error. Writes results/cnn/real/prior_quality.{md,csv,png}.
 
     python scripts/cnn/prior_quality.py [--shared ../shared] [--work ~/.cache/frontend-eval/cnn-real]
 
@@ -14,7 +14,6 @@ on the machine: about 10 min on 2 cores.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -30,11 +29,12 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
 from experiments import md, run, snippets  # noqa: E402
-from real import HELD_OUT_START, SETTINGS, references, slug  # noqa: E402
+from real import HELD_OUT_START, SETTINGS, arguments, folders, references, slug  # noqa: E402
 
 ALPHAS = (0.25, 0.5, 0.75)
-#: (frontend.keyframe.sigma0_ratio, frontend.depth_search.n_samples): 0.2 is the shipped network's median depth error on a street it
-#: never saw (the city street's pseudo-labels: 0.23); the samples keep the search's step at 5% of the prediction.
+#: (frontend.keyframe.sigma0_ratio, frontend.depth_search.n_samples): 0.2 is the shipped network's median depth
+#: error on a street it never saw (the city street's pseudo-labels: 0.23); the samples keep the search's step at 5%
+#: of the prediction.
 SIGMAS = ((0.2, 16), (0.3, 24))
 
 
@@ -136,13 +136,7 @@ def table(d: pd.DataFrame) -> pd.DataFrame:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
-    ap.add_argument("--work", default=str(Path.home() / ".cache" / "frontend-eval" / "cnn-real"))
-    ap.add_argument("--out", default=str(ROOT / "results" / "cnn" / "real"))
-    args = ap.parse_args()
-    shared, work, out = Path(args.shared), Path(args.work), Path(args.out)
-    work.mkdir(parents=True, exist_ok=True)
+    shared, work, out = folders(arguments(__doc__.splitlines()[0]).parse_args())
     k07 = shared / "data" / "kitti_odometry_07"
     errors = blends(shared, work)
     parts = []

@@ -11,7 +11,6 @@ on 2 cores, alone.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -23,7 +22,9 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
+sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
 from experiments import md  # noqa: E402
+from real import arguments, folders  # noqa: E402
 
 FRAMES = range(2, 100, 6)  # 17 frames of 07's training part
 
@@ -105,12 +106,7 @@ def network_error(shared: Path, labels: Path) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
-    ap.add_argument("--work", default=str(Path.home() / ".cache" / "frontend-eval" / "cnn-real"))
-    ap.add_argument("--out", default=str(ROOT / "results" / "cnn" / "real"))
-    args = ap.parse_args()
-    shared, work, out = Path(args.shared), Path(args.work), Path(args.out)
+    shared, work, out = folders(arguments(__doc__.splitlines()[0]).parse_args())
     labels = work / "pseudo_labels_city"
     manifest = json.loads((labels / "city_133" / "pseudo_labels.json").read_text())
     ok = [v for v in manifest["frames"].values() if not v["reason"]]

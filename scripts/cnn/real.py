@@ -207,17 +207,29 @@ def figure_along(d: pd.DataFrame, seq: str, shipped: str, path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def arguments(description: str) -> argparse.ArgumentParser:
+    """The options every scripts/cnn experiment shares: --shared, --work (the cache) and --out (results/cnn/real)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
     ap.add_argument("--work", default=str(Path.home() / ".cache" / "frontend-eval" / "cnn-real"))
     ap.add_argument("--out", default=str(ROOT / "results" / "cnn" / "real"))
-    ap.add_argument("--variants", default=None, help="semicolon-separated variant names (default: all)")
-    ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
-    args = ap.parse_args()
+    return ap
+
+
+def folders(args: argparse.Namespace) -> tuple[Path, Path, Path]:
+    """(shared, work, out) of parsed ``arguments``, work and out created."""
     shared, work, out = Path(args.shared), Path(args.work), Path(args.out)
     work.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
+    return shared, work, out
+
+
+def main() -> None:
+    ap = arguments(__doc__.splitlines()[0])
+    ap.add_argument("--variants", default=None, help="semicolon-separated variant names (default: all)")
+    ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
+    args = ap.parse_args()
+    shared, work, out = folders(args)
     synth_data(work)
     plans = stages(shared, work)
     names = [n.strip() for n in args.variants.split(";")] if args.variants else list(plans)
