@@ -51,7 +51,7 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
     from frontend_eval.atomic import writable_folder
     from frontend_eval.datasets import open_dataset
     from frontend_eval.mvs.pseudo_labels import PseudoLabelParams, label_sequence
-    from frontend_eval.training.labels import frame_range
+    from frontend_eval.training.labels import frame_range, restrict_frames
 
     params = PseudoLabelParams(radius=radius, poses=poses)
     _, seqs = open_sequences(root, config_path, kind, sequences)
@@ -66,14 +66,12 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
         own = tuple(getattr(seq, "src_hw", None) or (seq.height, seq.width))  # the images' own resolution
         if poses == "orb" and own != (seq.height, seq.width):
             orb_seq = open_dataset(root, kind=seq.kind, size=own).sequence(seq.name)
-        frames = None
         if span is not None:
-            stop = len(seq) if span[1] is None else min(span[1], len(seq))
-            frames = [i for i in range(span[0], stop) if seq.valid[i]]
-        bar = tqdm(total=len(frames) if frames is not None else int(seq.valid.sum()), unit="frame", desc=seq.name,
+            seq = restrict_frames(seq, *span)  # the other frames still serve as neighbours
+        bar = tqdm(total=int(seq.valid.sum()), unit="frame", desc=seq.name,
                    disable=quiet, dynamic_ncols=True, leave=False)
         try:
-            manifest = label_sequence(seq, orb_seq, out / seq.name, params, frames, overwrite,
+            manifest = label_sequence(seq, orb_seq, out / seq.name, params, overwrite,
                                       progress=lambda _lab: bar.update(1))
         finally:
             bar.close()

@@ -166,12 +166,11 @@ def unlabelled_frames(folder: str | Path) -> dict[int, str]:
 
 
 def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: PseudoLabelParams,
-                   frames: list[int] | None = None, overwrite: bool = False,
-                   progress: Callable[[FrameLabel], None] | None = None) -> dict:
-    """Pseudo-label ``frames`` (default: every valid frame) of ``seq`` into ``out`` (the sequence's folder) and return
-    the manifest; ``orb_seq``: the same sequence at the resolution ORB runs at (None: ``seq``'s). Frames the manifest
-    already records with the same parameters are kept unless ``overwrite``; a manifest of other parameters is a
-    DataError naming it (pass overwrite)."""
+                   overwrite: bool = False, progress: Callable[[FrameLabel], None] | None = None) -> dict:
+    """Pseudo-label every valid frame of ``seq`` (``restrict_frames`` narrows them) into ``out`` (the sequence's
+    folder) and return the manifest; ``orb_seq``: the same sequence at the resolution ORB runs at (None: ``seq``'s).
+    Frames the manifest already records with the same parameters are kept unless ``overwrite``; a manifest of other
+    parameters is a DataError naming it (pass overwrite)."""
     from ..predictors.files import save_npy
 
     out.mkdir(parents=True, exist_ok=True)
@@ -183,7 +182,7 @@ def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: P
                                         "pass --overwrite to replace them, or choose another --out")
     manifest = {"sequence": seq.name, "dataset": str(seq.root), "source": source, "complete": False,
                 "frames": dict(old["frames"]) if old else {}}
-    todo = [int(i) for i in (np.flatnonzero(np.asarray(seq.valid, bool)) if frames is None else frames)]
+    todo = [int(i) for i in np.flatnonzero(np.asarray(seq.valid, bool))]
     grays = {}
 
     def gray(s: Sequence, cache: dict, i: int) -> np.ndarray:
