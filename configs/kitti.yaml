@@ -116,6 +116,9 @@ training:  # How `frontend-eval train` trains (the networks run at the dataset's
   ssim_weight: 0.0  # share of (1-SSIM)/2 in the photometric error, the rest L1 (0 = SfMLearner, 0.85 = monodepth2)
   min_reprojection: false  # photometric: per pixel the smallest error over the sources instead of their sum (monodepth2's minimum reprojection: a pixel occluded in one source is not blamed for it)
   automask: false  # photometric, with min_reprojection: leave out the pixels no warp explains better than no motion (monodepth2's auto-masking: a car moving with the camera, a still camera)
+  geometry_consistency: 0.0  # photometric: weight of SC-SfMLearner's depth-consistency loss between the target's depth and each source's own prediction (Bian et al. 2019: 0.5; keeps the scale of the depth the same from frame to frame; 0 = off)
+  self_discovered_mask: false  # photometric: weight each source's photometric error by 1 - its depth inconsistency (SC-SfMLearner's self-discovered mask: moving objects, occlusions)
+  pose_warmup_steps: 0  # photometric: the first this many optimiser steps train the PoseNet only, the depth network held fixed (a fresh PoseNet on a depth network started with --init: its first random poses would otherwise pull the depth along), steps
   translation_scale: 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn; see PoseNet)
   rotation_scale: 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad
   flip: true  # augment by mirroring windows left-right with probability 0.5 (cx mirrored too)

@@ -28,8 +28,8 @@ class DepthTask:
     model = "depth"
     #: What an --init checkpoint may lack: a label-supervised depth checkpoint has no PoseNet (it starts afresh).
     optional_at_init = ("pose_architecture",)
-    log_columns = ("total", "photometric", "mask", "smooth", "eval_photometric_unweighted", "eval_mask_mean",
-                   "eval_mask_auc_dynamic")
+    log_columns = ("total", "photometric", "mask", "smooth", "geometry", "eval_photometric_unweighted",
+                   "eval_mask_mean", "eval_mask_auc_dynamic")
 
     def __init__(self, data: TrainingWindows, params: TrainingParams, device: torch.device):
         self.data, self.params, self.device = data, params, device
@@ -38,7 +38,8 @@ class DepthTask:
                             rotation_scale=params.rotation_scale).to(device)
         self.weights = LossWeights(smooth_weight=params.smooth_weight, mask_weight=params.mask_weight,
                                    ssim_weight=params.ssim_weight, min_reprojection=params.min_reprojection,
-                                   automask=params.automask)
+                                   automask=params.automask, geometry_consistency=params.geometry_consistency,
+                                   self_discovered_mask=params.self_discovered_mask)
         n = len(data)
         self.eval_indices = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(EVAL_WINDOWS, n))})
 
@@ -85,14 +86,23 @@ class DepthTask:
 
     def loss_on(self, batch, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
         """total_loss on a ``make_batch`` batch -> (loss, unweighted terms); the networks run under the loop's
-        autocast, the loss (view synthesis) in float32; in a DDP step |V| counts every process's share."""
+        autocast, the loss (view synthesis) in float32; in a DDP step |V| counts every process's share. With
+        SC-SfMLearner's terms the depth network also predicts the sources (one pass over target and sources); in the
+        first ``pose_warmup_steps`` steps it runs without gradients (only the PoseNet learns)."""
         tgt, *srcs, K = to_device(batch, self.device)
-        out = self.depth(tgt)
+        n = tgt.shape[0]
+        both = self.weights.needs_source_depth
+        with torch.set_grad_enabled(torch.is_grad_enabled() and step >= self.params.pose_warmup_steps):
+            out = self.depth(torch.cat([tgt, *srcs]) if both else tgt)
+        disp, mask = as_float32(out["disp"]), as_float32(out["mask"])
+        source_disp = None
+        if both:  # per scale: the target's first n rows, then each source's
+            source_disp = [list(d[n:].split(n)) for d in disp]
+            disp, mask = [d[:n] for d in disp], [m[:n] for m in mask]
         poses = self.pose(stack_window(tgt, srcs))
         with full_precision(self.device):
-            loss, parts = total_loss(tgt, srcs, as_float32(out["disp"]), as_float32(out["mask"]),
-                                     as_float32(poses), K, self.weights,
-                                     shared_denominator if sharing() else None)
+            loss, parts = total_loss(tgt, srcs, disp, mask, as_float32(poses), K, self.weights,
+                                     shared_denominator if sharing() else None, source_disp)
         return loss, {"total": float(loss.detach()), **{k: float(v) for k, v in parts.items()}}
 
     def loss(self, indices, flips=None, step: int = 0) -> tuple[torch.Tensor, dict[str, float]]:

@@ -49,6 +49,9 @@ _RULES = (
     ("amp", lambda v: not isinstance(v, bool), "true or false"),
     ("min_reprojection", lambda v: not isinstance(v, bool), "true or false"),
     ("automask", lambda v: not isinstance(v, bool), "true or false"),
+    ("geometry_consistency", lambda v: not (math.isfinite(v) and v >= 0), ">= 0"),
+    ("self_discovered_mask", lambda v: not isinstance(v, bool), "true or false"),
+    ("pose_warmup_steps", lambda v: isinstance(v, bool) or not isinstance(v, int) or v < 0, "an integer >= 0"),
 )
 
 
@@ -74,6 +77,15 @@ class TrainingParams:
     #                                 blamed for it)
     automask: bool = False  # photometric, with min_reprojection: leave out the pixels no warp explains better than
     #                         no motion (monodepth2's auto-masking: a car moving with the camera, a still camera)
+    geometry_consistency: float = 0.0  # photometric: weight of SC-SfMLearner's depth-consistency loss between the
+    #                                    target's depth and each source's own prediction (Bian et al. 2019: 0.5;
+    #                                    keeps the scale of the depth the same from frame to frame; 0 = off)
+    self_discovered_mask: bool = False  # photometric: weight each source's photometric error by 1 - its depth
+    #                                     inconsistency (SC-SfMLearner's self-discovered mask: moving objects,
+    #                                     occlusions)
+    pose_warmup_steps: int = 0  # photometric: the first this many optimiser steps train the PoseNet only, the depth
+    #                             network held fixed (a fresh PoseNet on a depth network started with --init: its
+    #                             first random poses would otherwise pull the depth along), steps
     translation_scale: float = 1.0  # PoseNet output -> translation multiplier (SfMLearner 0.01, too slow to learn;
     #                                 see PoseNet)
     rotation_scale: float = 0.01  # PoseNet output -> axis-angle multiplier (SfMLearner 0.01), rad

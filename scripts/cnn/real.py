@@ -34,6 +34,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 from experiments import md, run, snippets, summary  # noqa: E402
 
+from frontend_eval.models.registry import DEFAULT_KITTI, SHIPPED  # noqa: E402
+
 SETTINGS = ("full", "om_dw", "pu_dw", "om_pu", "none")
 SHIPPED_ESPNET = "kitti-small + ESPNet movable-class prior"
 MOVABLE_Q = 0.3  # inlier probability of a movable-class pixel in that variant
@@ -48,8 +50,14 @@ X4 = "synthetic x4 (1500 steps), then mvs07+turn51"
 MIXED = "synthetic x4 (1500 steps), then mvs07+turn51 mixed with the synthetic streets (2400 steps)"
 CITY = "synthetic x4 (1500 steps), then mvs07+turn51+city (ORB-pose pseudo-labels)"
 SELFSUP = "synthetic x4 (1500 steps), then mvs07+turn51, then self-supervised on real video (600 steps)"
+SHIPPED_SC = ("kitti-small (shipped), then self-supervised on real video with SC-SfMLearner's consistency and a "
+              "pose warm-up (600 steps)")
+SHIPPED_WARMUP = "kitti-small (shipped), then self-supervised on real video with a pose warm-up (600 steps)"
+SHIPPED_GC = ("kitti-small (shipped), then self-supervised on real video with SC-SfMLearner's depth consistency, no "
+              "self-discovered mask, and a pose warm-up (600 steps)")
 X4_NOAUG = "synthetic x4 (1500 steps), then mvs07+turn51, no augmentation"
 CONFIG_SELFSUP = ROOT / "scripts" / "cnn" / "train_kitti_selfsup.yaml"
+CONFIG_SELFSUP_SC = ROOT / "scripts" / "cnn" / "train_kitti_selfsup_sc.yaml"
 CITY_FOLDER = "kitti_unlabelled_city"
 #: (variant, stage) -> (variant, stage) whose checkpoint folder it is: the same command, trained once.
 SHARED_STAGES = {(MIXED, 0): (X4, 0), (CITY, 0): (X4, 0), (SELFSUP, 0): (X4, 0), (SELFSUP, 1): (X4, 1),
@@ -87,13 +95,22 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
                         str(CONFIG)]],
         SELFSUP: [synth4, [*both, "--config", str(CONFIG)], [*video, "--config", str(CONFIG_SELFSUP)]],
         X4_NOAUG: [synth4, [*both, "--config", str(CONFIG_NOAUG)]],
+        # from the shipped checkpoint itself (the shipped recipe's last stage, its weights in float16)
+        SHIPPED_SC: [[*video, "--config", str(CONFIG_SELFSUP_SC), "--init", str(SHIPPED[DEFAULT_KITTI].path)]],
+        SHIPPED_WARMUP: [[*video, "--config", str(derived_config(work, CONFIG_SELFSUP_SC, "selfsup_warmup_only",
+                                                                  geometry_consistency=0.0,
+                                                                  self_discovered_mask=False)),
+                          "--init", str(SHIPPED[DEFAULT_KITTI].path)]],
+        SHIPPED_GC: [[*video, "--config", str(derived_config(work, CONFIG_SELFSUP_SC, "selfsup_gc_only",
+                                                              self_discovered_mask=False)),
+                      "--init", str(SHIPPED[DEFAULT_KITTI].path)]],
     }
 
 
 #: Variants that train on turn_51's pseudo-labels: their turn_51 numbers are on frames they trained on.
 TRAINS_ON_TURN51 = ("mvs07+turn51", "synthetic, then mvs07+turn51", X4,
                     "synthetic x8 (3000 steps), then mvs07+turn51", "mvs07+turn51, no augmentation", ESP_VARIANT,
-                    MIXED, CITY, SELFSUP, X4_NOAUG)
+                    MIXED, CITY, SELFSUP, X4_NOAUG, SHIPPED_SC, SHIPPED_WARMUP, SHIPPED_GC)
 
 
 def pseudo_labels(shared: Path, work: Path) -> None:
@@ -135,6 +152,15 @@ def train_variant(name: str, plan: list[list[str]], work: Path) -> tuple[Path, f
         seconds += json.loads((out / "done.json").read_text())["wall_seconds"]
         prev = out
     return prev, seconds
+
+
+def derived_config(work: Path, base: Path, name: str, **training) -> Path:
+    """``base`` with ``training`` keys replaced, written to ``work/<name>.yaml``."""
+    data = yaml.safe_load(base.read_text())
+    data["training"].update(training)
+    path = work / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def espnet_config(work: Path, q: float) -> Path:
@@ -224,15 +250,31 @@ def folders(args: argparse.Namespace) -> tuple[Path, Path, Path]:
     return shared, work, out
 
 
+def merged(out: Path, rows: list[pd.DataFrame], walls: list[dict], reference_priors: set[str]):
+    """``rows`` / ``walls`` of the variants run now, after the other variants' rows already in ``out`` (their
+    per-snippet rows and wall times; the references are read afresh): -> (rows, walls)."""
+    now = {p for r in rows for p in r.prior.unique()}
+    old = pd.read_csv(out / "per_snippet.csv", dtype={"reason": str}, keep_default_na=False, na_values=[""])
+    old = old[~old.prior.isin(now | reference_priors)]
+    old_walls = pd.read_csv(out / "training_wall_time.csv")
+    ran = {w["variant"] for w in walls}
+    kept = [w for w in old_walls.to_dict("records") if w["variant"] not in ran]
+    return [old, *rows], kept + walls
+
+
 def main() -> None:
     ap = arguments(__doc__.splitlines()[0])
     ap.add_argument("--variants", default=None, help="semicolon-separated variant names (default: all)")
     ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the rows of the variants not run now from --out's per_snippet.csv and "
+                         "training_wall_time.csv (add or redo one variant without the others' checkpoints)")
     args = ap.parse_args()
     shared, work, out = folders(args)
-    synth_data(work)
     plans = stages(shared, work)
     names = [n.strip() for n in args.variants.split(";")] if args.variants else list(plans)
+    if any("synth_train" in a for n in names for stage in plans[n] for a in stage):
+        synth_data(work)
     if CITY in names:
         pseudo_labels(shared, work)
     rows, walls = [], []
@@ -246,7 +288,10 @@ def main() -> None:
         rows.insert(0, evaluate("network:kitti-small", shipped, shared, work))
         rows.append(evaluate("network:kitti-small", f"{SHIPPED_ESPNET} (q {MOVABLE_Q})", shared, work,
                              ("full", "om_dw", "om_pu"), espnet_config(work, MOVABLE_Q)))
-    d = pd.concat([*rows, references()], ignore_index=True)
+    refs = references()
+    if args.merge:
+        rows, walls = merged(out, rows, walls, set(refs.prior))
+    d = pd.concat([*rows, refs], ignore_index=True)
     cols = ["sequence", "start", "prior", "method_setting", "zhou_ate", "sim3_ate", "failed", "reason", "valid_ratio",
             "photometric_error", "posterior_shift", "seconds"]
     d[cols].to_csv(out / "per_snippet.csv", index=False)

@@ -10,7 +10,9 @@ import torch
 from frontend_eval.geometry import downsample, pyramid_intrinsics
 from frontend_eval.networks.losses import (
     LossWeights,
+    depth_inconsistency,
     dssim,
+    geometry_consistency_loss,
     inverse_warp,
     mask_regulariser,
     min_reprojection_loss,
@@ -268,3 +270,89 @@ def test_gradients_flow_to_inv_depth_pose_and_mask():
     for g in [pose.grad] + [x.grad for x in inv] + [m.grad for m in masks]:
         assert g is not None and torch.isfinite(g).all() and g.abs().sum() > 0
 
+
+
+# --- SC-SfMLearner's depth consistency (Bian et al. 2019) ------------------------------------------------------------
+@pytest.mark.parametrize("t", [(0.3, 0.0, 0.0), (0.0, -0.2, 0.0), (0.0, 0.0, 0.5)])
+def test_depth_inconsistency_of_a_translated_plane_is_the_hand_derived_scale_ratio(t):
+    """A fronto-parallel plane at depth 4 stays fronto-parallel under a translation: in the source it is at depth
+    4 + t_z at every pixel (X_s = X_t + t). A source prediction of exactly that gives D_diff = 0; c times that depth
+    gives |c - 1| / (c + 1) wherever the target pixel reaches the source, and 0 elsewhere."""
+    inv = torch.full((1, 1, H, W), 0.25, dtype=DT)
+    T = _pose(t)
+    true_source = torch.full_like(inv, 1 / (4.0 + t[2]))
+    diff, valid = depth_inconsistency(inv, true_source, T, _K())
+    assert valid.sum() > 0.4 * H * W and diff.abs().max().item() < 1e-12
+    for c in (2.0, 0.8):
+        diff, valid = depth_inconsistency(inv, true_source / c, T, _K())
+        torch.testing.assert_close(diff[valid], torch.full_like(diff[valid], abs(c - 1) / (c + 1)))
+        assert (diff[~valid] == 0).all()
+        assert geometry_consistency_loss(diff, valid).item() == pytest.approx(abs(c - 1) / (c + 1))
+    # valid is inverse_warp's: the same points, the same image bounds
+    assert torch.equal(valid, inverse_warp(torch.zeros(1, 3, H, W, dtype=DT), inv, T, _K())[1])
+
+
+def test_geometry_consistency_loss_is_the_mean_over_valid_pixels():
+    diff = _row(0.1, 0.3, 0.7, 0.2)
+    valid = _row(1, 1, 0, 1).bool()
+    assert geometry_consistency_loss(diff, valid).item() == pytest.approx(0.2)
+    assert geometry_consistency_loss(diff, torch.zeros_like(valid)).item() == 0.0
+
+
+def test_min_reprojection_weights_the_chosen_source_by_its_own_weight():
+    """Target 0; source 1 errs 0.2 at pixel 0 and 0.4 at pixel 1, source 2 the reverse: pixel 0 takes source 1's
+    error times its weight 0.5, pixel 1 source 2's times 0.25 -> (0.1 + 0.05) / 2."""
+    tgt = _row(0, 0)
+    warps = [(_row(0.2, 0.4), _row(1, 1).bool()), (_row(0.4, 0.2), _row(1, 1).bool())]
+    weights = [torch.full_like(tgt, 0.5), torch.full_like(tgt, 0.25)]
+    got = min_reprojection_loss(tgt, [tgt, tgt], warps, torch.ones_like(tgt), source_weights=weights)
+    assert got.item() == pytest.approx(0.075)
+
+
+def _plane_pair(c: float, n_scales: int = 2):
+    """A textured target, its two sources 0.4 to either side (a plane at depth 4 seen by translated cameras) and the
+    sources' inverse depths, c times the true depth."""
+    img, K = _scene()
+    T = torch.stack([_pose([0.4, 0, 0], 2), _pose([-0.4, 0, 0], 2)], 1)
+    srcs = [torch.rand_like(img), torch.rand_like(img)]
+    inv = [torch.full((2, 1, 16 >> s, 24 >> s), 0.25, dtype=DT) for s in range(n_scales)]
+    masks = [torch.full((2, 1, 16 >> s, 24 >> s), 0.9, dtype=DT) for s in range(n_scales)]
+    src_inv = [[x / c, x / c] for x in inv]
+    return img, srcs, inv, masks, T, K, src_inv
+
+
+@pytest.mark.parametrize("min_reprojection", [False, True])
+def test_total_loss_adds_the_geometry_term_and_the_self_discovered_mask_by_hand(min_reprojection):
+    """The sources' depths c = 1.5 times the truth: D_diff = 0.5 / 2.5 = 0.2 on every valid pixel of both sources at
+    both scales, so L_GC sums to 4 x 0.2 and adds 0.5 x 0.8; the self-discovered mask 1 - 0.2 scales the
+    photometric term by 0.8; a consistent source depth (c = 1) leaves the photometric term as it is."""
+    torch.manual_seed(4)
+    img, srcs, inv, masks, T, K, src_inv = _plane_pair(1.5)
+    base = LossWeights(min_reprojection=min_reprojection)
+    plain_total, plain = total_loss(img, srcs, inv, masks, T, K, base)
+    gc = LossWeights(min_reprojection=min_reprojection, geometry_consistency=0.5)
+    total, parts = total_loss(img, srcs, inv, masks, T, K, gc, source_inv_depths=src_inv)
+    assert parts["geometry"].item() == pytest.approx(4 * 0.2)
+    assert total.item() == pytest.approx(plain_total.item() + 0.5 * 0.8)
+    sdm = LossWeights(min_reprojection=min_reprojection, self_discovered_mask=True)
+    _, parts = total_loss(img, srcs, inv, masks, T, K, sdm, source_inv_depths=src_inv)
+    assert parts["photometric"].item() == pytest.approx(0.8 * plain["photometric"].item())
+    _, parts = total_loss(img, srcs, inv, masks, T, K, sdm, source_inv_depths=_plane_pair(1.0)[-1])
+    assert parts["photometric"].item() == pytest.approx(plain["photometric"].item())
+    assert parts["geometry"].item() == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="need the 2 sources' inverse depths"):
+        total_loss(img, srcs, inv, masks, T, K, gc)
+    with pytest.raises(ValueError, match="geometry_consistency"):
+        LossWeights(geometry_consistency=-1.0)
+
+
+def test_geometry_term_pulls_the_source_depth_toward_the_target_one():
+    """The gradient of L_GC moves a too-far source prediction (c = 1.5: depth 6 for 4) nearer."""
+    img, srcs, inv, masks, T, K, src_inv = _plane_pair(1.5)
+    src_inv = [[x.clone().requires_grad_(True) for x in scale] for scale in src_inv]
+    total, _ = total_loss(img, srcs, inv, masks, T, K, LossWeights(geometry_consistency=1.0, smooth_weight=0.0,
+                                                                   mask_weight=0.0),
+                          source_inv_depths=src_inv)
+    total.backward()
+    g = src_inv[0][0].grad
+    assert (g <= 0).all() and g.sum() < 0  # gradient descent raises the inverse depth, toward the truth

@@ -216,6 +216,37 @@ def test_a_label_trained_depth_network_initialises_view_synthesis_training(stree
         TrainingParams(automask=True)
 
 
+def test_sc_sfmlearner_terms_train_and_the_pose_warmup_holds_the_depth_network(street, tmp_path):
+    """SC-SfMLearner's geometry consistency and self-discovered mask train (losses.csv logs the geometry term); in
+    the pose warm-up steps the depth network keeps its --init weights exactly while the PoseNet learns, after them
+    it moves."""
+    from frontend_eval.training.labels import GroundTruthDepthLabels
+
+    seqs = _seqs(street)
+    labelled = dataclasses.replace(TINY, epochs=1, steps_per_epoch=1, supervision="labels")
+    train("depth", seqs, labelled, tmp_path / "lab", progress=False, labels=GroundTruthDepthLabels())
+    sc = dataclasses.replace(TINY, epochs=1, steps_per_epoch=2, geometry_consistency=0.5, self_discovered_mask=True,
+                             min_reprojection=True, pose_warmup_steps=2)
+    train("depth", seqs, sc, tmp_path / "warm", init=tmp_path / "lab", progress=False)
+    log = pd.read_csv(tmp_path / "warm" / "losses.csv")
+    assert np.isfinite(log["geometry"]).all() and (log["geometry"] > 0).all()
+    pre, warm = _state(tmp_path / "lab" / "last.pt"), _state(tmp_path / "warm" / "last.pt")
+    assert all(torch.equal(pre[k], warm[k]) for k in pre)
+    train("depth", seqs, dataclasses.replace(sc, steps_per_epoch=1), tmp_path / "one", init=tmp_path / "lab",
+          progress=False)
+    poses = [load_checkpoint(tmp_path / name)["pose_state_dict"] for name in ("one", "warm")]
+    assert any(not torch.equal(poses[0][k], poses[1][k]) for k in poses[0])  # the second step moved the PoseNet
+    train("depth", seqs, dataclasses.replace(sc, pose_warmup_steps=1), tmp_path / "after", init=tmp_path / "lab",
+          progress=False)
+    after = _state(tmp_path / "after" / "last.pt")
+    assert any(not torch.equal(pre[k], after[k]) for k in pre)
+    for bad, match in ((dict(geometry_consistency=-0.5), "geometry_consistency"),
+                       (dict(pose_warmup_steps=True), "pose_warmup_steps"),
+                       (dict(self_discovered_mask=1), "self_discovered_mask")):
+        with pytest.raises(ValueError, match=match):
+            TrainingParams(**bad)
+
+
 def test_bad_training_config_is_named(tmp_path, street):
     """A bad training value in the YAML: exit 2 naming the key."""
     cfg = tmp_path / "c.yaml"
