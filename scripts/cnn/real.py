@@ -95,15 +95,11 @@ def stages(shared: Path, work: Path) -> dict[str, list[list[str]]]:
                         str(CONFIG)]],
         SELFSUP: [synth4, [*both, "--config", str(CONFIG)], [*video, "--config", str(CONFIG_SELFSUP)]],
         X4_NOAUG: [synth4, [*both, "--config", str(CONFIG_NOAUG)]],
-        # from the shipped checkpoint itself (the shipped recipe's last stage, its weights in float16)
-        SHIPPED_SC: [[*video, "--config", str(CONFIG_SELFSUP_SC), "--init", str(SHIPPED[DEFAULT_KITTI].path)]],
-        SHIPPED_WARMUP: [[*video, "--config", str(derived_config(work, CONFIG_SELFSUP_SC, "selfsup_warmup_only",
-                                                                  geometry_consistency=0.0,
-                                                                  self_discovered_mask=False)),
-                          "--init", str(SHIPPED[DEFAULT_KITTI].path)]],
-        SHIPPED_GC: [[*video, "--config", str(derived_config(work, CONFIG_SELFSUP_SC, "selfsup_gc_only",
-                                                              self_discovered_mask=False)),
-                      "--init", str(SHIPPED[DEFAULT_KITTI].path)]],
+        SHIPPED_SC: from_shipped(video, CONFIG_SELFSUP_SC),
+        SHIPPED_WARMUP: from_shipped(video, derived_config(work, CONFIG_SELFSUP_SC, "selfsup_warmup_only",
+                                                           geometry_consistency=0.0, self_discovered_mask=False)),
+        SHIPPED_GC: from_shipped(video, derived_config(work, CONFIG_SELFSUP_SC, "selfsup_gc_only",
+                                                       self_discovered_mask=False)),
     }
 
 
@@ -152,6 +148,12 @@ def train_variant(name: str, plan: list[list[str]], work: Path) -> tuple[Path, f
         seconds += json.loads((out / "done.json").read_text())["wall_seconds"]
         prev = out
     return prev, seconds
+
+
+def from_shipped(video: list[str], config: Path) -> list[list[str]]:
+    """A one-stage plan: view synthesis on ``video`` with ``config``, from the shipped checkpoint itself (the shipped
+    recipe's last stage, its weights in float16)."""
+    return [[*video, "--config", str(config), "--init", str(SHIPPED[DEFAULT_KITTI].path)]]
 
 
 def derived_config(work: Path, base: Path, name: str, **training) -> Path:
