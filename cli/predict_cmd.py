@@ -24,6 +24,9 @@ def _source_of(predictor, params) -> dict:
                 "semantic": None if prov["semantic"] is None else
                 {k: v for k, v in prov["semantic"].items() if k in keep}}
     src = {"predictor": predictor.name}
+    if isinstance(params, dict) and "multiview" in params:  # multiview:PREDICTOR: its options and the inner source
+        return {**src, "params": json.loads(json.dumps(dataclasses.asdict(params["multiview"]))),
+                "inner": _source_of(predictor.inner, params["inner"])}
     if params is not None and dataclasses.is_dataclass(params):
         src["params"] = json.loads(json.dumps(dataclasses.asdict(params), default=list))
     return src
@@ -62,7 +65,8 @@ def _write_frames(predictor, seq, todo: list[int], chunk: int, has_probs: bool, 
                                         f"but not others (frame {idx[0]})")
             for k, i in enumerate(idx):
                 write_frame(folder, i, pred.inv_depth[k].numpy(), pred.inlier_prob[k].numpy(),
-                            None if pred.class_probs is None else pred.class_probs[k].numpy())
+                            None if pred.class_probs is None else pred.class_probs[k].numpy(),
+                            None if pred.sigma_ratio is None else pred.sigma_ratio[k].numpy())
             bar.update(len(idx))
     finally:
         bar.close()
@@ -99,6 +103,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
     OUT/<sequence>/NNNNNN_invdepth.npy   float32 (H, W) inverse depth, 1/m
     OUT/<sequence>/NNNNNN_mask.npy       float32 (H, W) outlier mask (expected inlier probability), [0, 1]
     OUT/<sequence>/NNNNNN_probs.npy      float32 (C, H, W) class probabilities (with a semantic network)
+    OUT/<sequence>/NNNNNN_sigma.npy      float32 (H, W) the prior's own width sigma0/mu0 (multiview:PREDICTOR)
     OUT/<sequence>/prediction.json       provenance: predictor, network files, resolution, frames, version
 
     NNNNNN is the frame's position in the sequence. Files are written atomically; a re-run skips the frames already
@@ -108,6 +113,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
     Example:
       frontend-eval predict --data /tmp/s --predictor network:runs/train_depth --out /tmp/pred
       frontend-eval run --data /tmp/s --predictor files:/tmp/pred
+      frontend-eval predict --data KITTI --predictor multiview:network:kitti-small --out /tmp/mv  (~4 s a frame)
     """
     from frontend_eval import __version__
     from frontend_eval.atomic import atomic_write_text, writable_folder

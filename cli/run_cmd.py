@@ -28,8 +28,10 @@ from .common import command_line, handle_errors, kind_option, terminal_log
               help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
                    "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module, "
                    "or a shipped network's name: network:kitti-small), constant:METRES (every pixel at one depth: "
-                   "the floor a prior must beat). [default: simulated where the frames have depth ground truth "
-                   "(the embedded and synth sets), network:kitti-small on a KITTI folder without it]")
+                   "the floor a prior must beat), multiview:PREDICTOR (PREDICTOR's prediction with the keyframe's "
+                   "plane sweep over its neighbours put in, poses from ORB: multiview:network:kitti-small). "
+                   "[default: simulated where the frames have depth ground truth (the embedded and synth sets), "
+                   "network:kitti-small on a KITTI folder without it]")
 @click.option("--snippet-length", type=click.IntRange(min=2), default=None,
               help="Frames per snippet (default: the config's; 5 = KITTI protocol, 30 = ScanNet protocol).")
 @click.option("--protocol", type=click.Choice(Protocol.values()), default=Protocol.SNIPPETS.value, show_default=True,

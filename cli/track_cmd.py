@@ -15,7 +15,9 @@ from .common import handle_errors, kind_option
 @click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
               help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
                    "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module), "
-                   "constant:METRES (every pixel at one depth: the floor a prior must beat).")
+                   "constant:METRES (every pixel at one depth: the floor a prior must beat), multiview:PREDICTOR "
+                   "(PREDICTOR's prediction with the keyframe's plane sweep over its neighbours put in, poses from "
+                   "ORB: multiview:network:kitti-small).")
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name (kitti, scannet, synthetic); default by dataset kind.")
 @kind_option

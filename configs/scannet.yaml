@@ -55,7 +55,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
   semantics:  # Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion).
     min_inlier_prob: 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
   invalid_prediction: error  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -
-predictor:  # Error levels of the predictors that have any, and the network predictor's options.
+predictor:  # Error levels of the predictors that have any, and the network and multiview predictors' options.
   simulated:  # Error levels of the simulated CNN; every one set to its 'perfect' value gives the ground truth back.
     seed: 0  # base seed; draws depend only on (seed, sequence name, frame index) inverse depth
     scale_sigma: 0.1  # std of the log of the per-keyframe global scale (log-normal), log units
@@ -98,6 +98,12 @@ predictor:  # Error levels of the predictors that have any, and the network pred
     semantic_width: 1024  # ESPNet's input width (its logits are resized back, bilinear), px, multiple of 8
     movable_inlier_prob: null  # q: inlier probability of a movable-class pixel, w' = w (1 - P_movable (1 - q)), prob. (None: off, the mask alone; needs a semantic network)
     movable_classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]  # Cityscapes classes whose probabilities sum to P_movable, names
+  multiview:  # Options of the multiview predictor (the sweep's own knobs: ``PlaneSweepParams``' defaults).
+    radius: 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
+    sigma_measured: 0.03  # sigma0 / mu0 of a pixel the sweep measured (its median error on KITTI 07: 2-3 %), -
+    sigma_filled: 0.2  # sigma0 / mu0 of the others, the inner prediction's (the shipped network on an unseen street: 0.20-0.23), -
+    filled_inlier_scale: 0.5  # the inner mask is multiplied by this where the sweep measured nothing, -
+    min_confident: 0.05  # a frame with a smaller share of measured pixels falls back to the inner prediction alone, fraction
 evaluation:  # The snippet protocol.
   snippet_length: 30  # frames per snippet (KITTI odometry: 5, SfMLearner; ScanNet: 30), frames
   snippet_stride: null  # frames between snippet starts (None: 1 for L <= 5, else L, non-overlapping)

@@ -15,6 +15,7 @@ from pathlib import Path
 from .configio import dump_yaml, from_dict, load_yaml
 from .errors import ConfigError
 from .frontend.params import FrontendParams
+from .predictors.multiview import MultiViewParams
 from .predictors.network import NetworkPredictorParams
 from .predictors.sensor import SensorPredictorParams
 from .predictors.simulated import SimulatedPredictorParams
@@ -36,11 +37,12 @@ class DatasetConfig:
 
 @dataclass(frozen=True)
 class PredictorConfig:
-    """Error levels of the predictors that have any, and the network predictor's options."""
+    """Error levels of the predictors that have any, and the network and multiview predictors' options."""
 
     simulated: SimulatedPredictorParams = field(default_factory=SimulatedPredictorParams)
     sensor: SensorPredictorParams = field(default_factory=SensorPredictorParams)
     network: NetworkPredictorParams = field(default_factory=NetworkPredictorParams)
+    multiview: MultiViewParams = field(default_factory=MultiViewParams)
 
 
 @dataclass(frozen=True)

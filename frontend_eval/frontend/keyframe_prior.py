@@ -58,7 +58,7 @@ class DepthState:
 def keyframe_prior(
     inv_depth: Tensor,
     outlier_mask: Tensor,
-    sigma0_ratio: float,
+    sigma0_ratio: float | Tensor,
     alpha0_plus_beta0: float,
     mask_eps: float = 1e-3,
 ) -> DepthState:
@@ -66,20 +66,27 @@ def keyframe_prior(
 
     inv_depth: (B, H, W) predicted inverse depth (1/m), > 0. outlier_mask: (B, H, W) mask value m (expected inlier
     probability), clipped to [mask_eps, 1 − mask_eps] so that α0, β0 > 0. sigma0_ratio: σ0 as a fraction of μ0
-    (unitless). alpha0_plus_beta0: the Beta pseudo-count α0 + β0 (unitless, > 0). Returns a DepthState of (B, H, W).
+    (unitless), one number or per pixel (B, H, W) (a predictor's own uncertainty), > 0. alpha0_plus_beta0: the
+    Beta pseudo-count α0 + β0 (unitless, > 0). Returns a DepthState of (B, H, W).
     """
     if inv_depth.dim() != 3:
         raise ValueError(f"inv_depth must be (B, H, W), got shape {tuple(inv_depth.shape)}")
     if outlier_mask.shape != inv_depth.shape:
         raise ValueError(f"outlier_mask shape {tuple(outlier_mask.shape)} != inv_depth shape {tuple(inv_depth.shape)}")
-    if not sigma0_ratio > 0:
+    if isinstance(sigma0_ratio, Tensor):
+        if sigma0_ratio.shape != inv_depth.shape:
+            raise ValueError(f"sigma0_ratio shape {tuple(sigma0_ratio.shape)} != inv_depth shape "
+                             f"{tuple(inv_depth.shape)}")
+        if not bool(torch.all(sigma0_ratio > 0)):  # NaN fails too
+            raise ValueError("sigma0_ratio must be > 0 at every pixel")
+    elif not sigma0_ratio > 0:
         raise ValueError(f"sigma0_ratio must be > 0, got {sigma0_ratio}")
     if not alpha0_plus_beta0 > 0:
         raise ValueError(f"alpha0_plus_beta0 must be > 0, got {alpha0_plus_beta0}")
     if not 0 < mask_eps < 0.5:
         raise ValueError(f"mask_eps must be in (0, 0.5), got {mask_eps}")
     mu0 = inv_depth
-    sigma0 = sigma0_ratio * mu0
+    sigma0 = (sigma0_ratio.to(mu0.dtype) if isinstance(sigma0_ratio, Tensor) else sigma0_ratio) * mu0
     m = outlier_mask.to(mu0.dtype).clamp(mask_eps, 1.0 - mask_eps)
     alpha0 = m * alpha0_plus_beta0
     beta0 = (1.0 - m) * alpha0_plus_beta0

@@ -61,29 +61,36 @@ def check_prediction(pred: Prediction, seq: Sequence, indices: list[int], predic
     if tuple(pred.inv_depth.shape[1:]) != (H, W):
         raise DataError(seq.root, f"predictor {predictor_name} returned {tuple(pred.inv_depth.shape[1:])} for frame "
                                   f"{indices[0]}, expected the working resolution {(H, W)}")
-    inv, inl = pred.inv_depth, pred.inlier_prob
+    inv, inl, sig = pred.inv_depth, pred.inlier_prob, pred.sigma_ratio
     a, m = inv.detach().cpu().numpy(), inl.detach().cpu().numpy()  # numpy: torch's bool ops are slow on the CPU
     with np.errstate(invalid="ignore"):
         bad_np = ~np.isfinite(a) | (a <= 0) | ~np.isfinite(m) | (m < 0) | (m > 1)
+        if sig is not None:
+            s = sig.detach().cpu().numpy()
+            bad_np |= ~np.isfinite(s) | (s <= 0)
     counts = [int(c) for c in bad_np.reshape(len(bad_np), -1).sum(1)]
     if not any(counts):
         return pred, counts
     if policy == "error":
         b = next(k for k, c in enumerate(counts) if c)
         raise DataError(seq.root, f"predictor {predictor_name} gave {counts[b]} pixels of frame {indices[b]} with "
-                                  "non-finite or non-positive inverse depth or a mask outside [0, 1] (set "
-                                  "frontend.invalid_prediction: mask to mask them out instead)")
+                                  "non-finite or non-positive inverse depth, a mask outside [0, 1]"
+                                  + ("" if sig is None else " or a non-positive sigma_ratio")
+                                  + " (set frontend.invalid_prediction: mask to mask them out instead)")
     bad = torch.from_numpy(bad_np).to(inv.device)
     inv = torch.where(bad, torch.zeros_like(inv), inv)
     inl = torch.where(bad, torch.zeros_like(inl), inl)
-    return Prediction(inv, inl, pred.class_probs), counts
+    if sig is not None:
+        sig = torch.where(bad, torch.ones_like(sig), sig)  # any positive value: the pixel is masked out
+    return Prediction(inv, inl, pred.class_probs, sig), counts
 
 
 def predict_keyframes(predictor: Predictor, sequences: list[Sequence], indices: list[int],
                       policy: str = "error") -> tuple[Prediction, list[int]]:
     """Algorithm 1, "predict the depth map, outlier mask, and semantic segmentation": batched, checked prediction
     for keyframe ``indices[i]`` of ``sequences[i]`` (grouped by sequence, order kept) -> (Prediction on the CPU,
-    inverse depth and mask (n,H,W) float32, class probabilities (n,C,H,W) or None; invalid pixels per element)."""
+    inverse depth and mask (n,H,W) float32, class probabilities (n,C,H,W) and sigma_ratio (n,H,W) or None; invalid
+    pixels per element)."""
     parts: dict[int, tuple[list[int], Prediction]] = {}
     groups: dict[int, list[int]] = {}
     for pos, seq in enumerate(sequences):
@@ -102,6 +109,7 @@ def predict_keyframes(predictor: Predictor, sequences: list[Sequence], indices: 
     inv = torch.empty((B,) + tuple(first.inv_depth.shape[1:]), dtype=torch.float32)
     inl = torch.empty_like(inv)
     probs = None if first.class_probs is None else torch.empty((B,) + tuple(first.class_probs.shape[1:]))
+    sigma = None if first.sigma_ratio is None else torch.empty_like(inv)
     for positions, pred, _ in parts.values():
         idx = torch.tensor(positions)
         inv[idx] = pred.inv_depth.float()
@@ -110,14 +118,20 @@ def predict_keyframes(predictor: Predictor, sequences: list[Sequence], indices: 
             if pred.class_probs is None:
                 raise ValueError("predictor returned class probabilities for some sequences and not others")
             probs[idx] = pred.class_probs.float()
-    return Prediction(inv, inl, probs), invalid
+        if sigma is not None:
+            if pred.sigma_ratio is None:
+                raise ValueError("predictor returned sigma_ratio for some sequences and not others")
+            sigma[idx] = pred.sigma_ratio.float()
+    return Prediction(inv, inl, probs, sigma), invalid
 
 
 def keyframe_depth_prior(pred: Prediction, setting: Setting, params: KeyframeParams, device) -> DepthState:
     """Algorithm 1, "initialize α, β, μ and σ from the predicted depth map and outlier mask" (§IV-A prior,
-    keyframe_prior); the mask is the prediction with O.M., all ones without: pred (B,H,W) -> DepthState (B,H,W)."""
+    keyframe_prior); the mask is the prediction with O.M., all ones without; σ0 / μ0 is the prediction's own
+    sigma_ratio where it has one, params.sigma0_ratio otherwise: pred (B,H,W) -> DepthState (B,H,W)."""
     mask = pred.inlier_prob if setting.outlier_mask else torch.ones_like(pred.inlier_prob)
-    return keyframe_prior(pred.inv_depth.to(device), mask.to(device), params.sigma0_ratio, params.alpha0_plus_beta0,
+    ratio = params.sigma0_ratio if pred.sigma_ratio is None else pred.sigma_ratio.to(device)
+    return keyframe_prior(pred.inv_depth.to(device), mask.to(device), ratio, params.alpha0_plus_beta0,
                           params.mask_eps)
 
 
@@ -174,7 +188,11 @@ def insert_keyframes(st: BatchState, i: int, I_f: Tensor, sel: Tensor, predictor
     inv_depth[idx] = pred.inv_depth.to(dev)
     inlier = torch.ones_like(st.prior_mu)
     inlier[idx] = pred.inlier_prob.to(dev)
-    prior = keyframe_depth_prior(Prediction(inv_depth, inlier), setting, params.keyframe, dev)
+    sigma = None
+    if pred.sigma_ratio is not None:
+        sigma = torch.full_like(st.prior_mu, params.keyframe.sigma0_ratio)
+        sigma[idx] = pred.sigma_ratio.to(dev)
+    prior = keyframe_depth_prior(Prediction(inv_depth, inlier, None, sigma), setting, params.keyframe, dev)
     if st.probs_raw is not None and pred.class_probs is not None:
         T_new_old = (G.invert_pose(st.T_w_c[:, i]) @ st.T_w_kf).to(torch.float32)
         raw = st.probs_raw.clone()

@@ -8,7 +8,9 @@
 - ``sensor`` — the dataset's depth sensor (ScanNet, TUM), holes filled;
 - ``network:CKPT`` — a trained depth network (a ``frontend-eval train`` checkpoint or folder, or a TorchScript
   module) and optionally a semantic one (``NetworkPredictorParams``; ``network`` module doc for the contract);
-- ``constant:METRES`` — every pixel at one depth, the floor a learned prior must beat.
+- ``constant:METRES`` — every pixel at one depth, the floor a learned prior must beat;
+- ``multiview:PREDICTOR`` — PREDICTOR's prediction with the keyframe's plane sweep over its neighbours (ORB poses)
+  put in where the sweep is confident, and a per-pixel prior width (``MultiViewParams``; ``multiview`` module doc).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from .base import FramePrediction, InvalidPrediction, Prediction, Predictor, sta
 from .constant import ConstantDepthPredictor
 from .factory import PREDICTOR_SPECS, PredictorKind, make_predictor, predictor_params
 from .files import FilesPredictor
+from .multiview import MultiViewParams, MultiViewPredictor
 from .network import NetworkPredictor, NetworkPredictorParams
 from .overrides import AllOnesMask
 from .sensor import SensorPredictor, SensorPredictorParams
@@ -28,6 +31,8 @@ __all__ = [
     "ConstantDepthPredictor",
     "FilesPredictor",
     "FramePrediction",
+    "MultiViewParams",
+    "MultiViewPredictor",
     "InvalidPrediction",
     "NetworkPredictor",
     "NetworkPredictorParams",

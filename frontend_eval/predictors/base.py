@@ -31,11 +31,13 @@ class InvalidPrediction(Choice):
 
 @dataclass(frozen=True)
 class FramePrediction:
-    """One keyframe's prediction as numpy: inv_depth (H, W), inlier_prob (H, W), class_probs (C, H, W) or None."""
+    """One keyframe's prediction as numpy: inv_depth (H, W), inlier_prob (H, W), class_probs (C, H, W) or None,
+    sigma_ratio (H, W) or None (the prior's per-pixel σ0 / μ0; None: the config's frontend.keyframe.sigma0_ratio)."""
 
     inv_depth: np.ndarray
     inlier_prob: np.ndarray
     class_probs: np.ndarray | None = None
+    sigma_ratio: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -43,12 +45,15 @@ class Prediction:
     """A batch of keyframe predictions, batch-first float32 torch tensors.
 
     inv_depth (B, H, W) inverse depth in 1/m, finite and > 0; inlier_prob (B, H, W) the outlier mask = expected
-    inlier probability in [0, 1]; class_probs (B, C, H, W) softmax probabilities summing to 1 over C, or None.
+    inlier probability in [0, 1]; class_probs (B, C, H, W) softmax probabilities summing to 1 over C, or None;
+    sigma_ratio (B, H, W) the predictor's own uncertainty, the prior's standard deviation of inverse depth as a
+    fraction of it (σ0 / μ0, finite and > 0), or None: every pixel takes the config's frontend.keyframe.sigma0_ratio.
     """
 
     inv_depth: Tensor
     inlier_prob: Tensor
     class_probs: Tensor | None = None
+    sigma_ratio: Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.inv_depth.dim() != 3:
@@ -61,13 +66,16 @@ class Prediction:
             if self.class_probs.dim() != 4 or self.class_probs.shape[0] != b or self.class_probs.shape[2:] != (h, w):
                 raise ValueError(f"Prediction.class_probs must be (B, C, H, W) = ({b}, C, {h}, {w}), "
                                  f"got shape {tuple(self.class_probs.shape)}")
+        if self.sigma_ratio is not None and self.sigma_ratio.shape != self.inv_depth.shape:
+            raise ValueError(f"Prediction.sigma_ratio has shape {tuple(self.sigma_ratio.shape)}, "
+                             f"expected {tuple(self.inv_depth.shape)} like inv_depth")
 
     def __len__(self) -> int:
         return int(self.inv_depth.shape[0])
 
     def with_inlier_prob(self, inlier_prob: Tensor) -> Prediction:
         """The same prediction with another outlier mask (B, H, W)."""
-        return Prediction(self.inv_depth, inlier_prob, self.class_probs)
+        return Prediction(self.inv_depth, inlier_prob, self.class_probs, self.sigma_ratio)
 
 
 def softmax(logits: np.ndarray, axis: int = 0) -> np.ndarray:
@@ -78,7 +86,8 @@ def softmax(logits: np.ndarray, axis: int = 0) -> np.ndarray:
 
 
 def stack_predictions(frames: list[FramePrediction]) -> Prediction:
-    """Stack per-keyframe numpy predictions into one batch-first Prediction (class probs kept only if all have them)."""
+    """Stack per-keyframe numpy predictions into one batch-first Prediction (class probabilities and sigma_ratio
+    kept only if all have them)."""
     if not frames:
         raise ValueError("no frames to predict (indices is empty)")
     inv = torch.from_numpy(np.stack([f.inv_depth for f in frames]).astype(np.float32))
@@ -86,7 +95,10 @@ def stack_predictions(frames: list[FramePrediction]) -> Prediction:
     probs = None
     if all(f.class_probs is not None for f in frames):
         probs = torch.from_numpy(np.stack([f.class_probs for f in frames]).astype(np.float32))
-    return Prediction(inv, mask, probs)
+    sigma = None
+    if all(f.sigma_ratio is not None for f in frames):
+        sigma = torch.from_numpy(np.stack([f.sigma_ratio for f in frames]).astype(np.float32))
+    return Prediction(inv, mask, probs, sigma)
 
 
 class Predictor(abc.ABC):

@@ -11,6 +11,7 @@ from ..validation import Choice
 from .base import Predictor
 from .constant import ConstantDepthPredictor, parse_depth
 from .files import FilesPredictor
+from .multiview import MultiViewParams, MultiViewPredictor
 from .network import NetworkPredictor, NetworkPredictorParams
 from .sensor import SensorPredictor
 from .simulated import SimulatedPredictor
@@ -26,11 +27,14 @@ class PredictorKind(Choice):
     SENSOR = "sensor"
     NETWORK = "network"
     CONSTANT = "constant"
+    MULTIVIEW = "multiview"
 
 
 #: What follows the colon for the kinds that take an argument (the others are the kind alone).
-_ARGUMENT = {PredictorKind.FILES: "DIR", PredictorKind.NETWORK: "CKPT", PredictorKind.CONSTANT: "METRES"}
-#: The spec forms, as messages list them: simulated, files:DIR, sensor, network:CKPT, constant:METRES.
+_ARGUMENT = {PredictorKind.FILES: "DIR", PredictorKind.NETWORK: "CKPT", PredictorKind.CONSTANT: "METRES",
+             PredictorKind.MULTIVIEW: "PREDICTOR"}
+#: The spec forms, as messages list them: simulated, files:DIR, sensor, network:CKPT, constant:METRES,
+#: multiview:PREDICTOR.
 PREDICTOR_SPECS = tuple(f"{k}:{_ARGUMENT[k]}" if k in _ARGUMENT else k.value for k in PredictorKind)
 
 
@@ -47,8 +51,11 @@ def _parse(spec: str) -> tuple[PredictorKind, str]:
 def predictor_params(spec: str, config, device: str | None = None, network: dict | None = None):
     """The parameters the predictor of ``spec`` takes from ``config`` (a ``PredictorConfig``): the error levels of
     simulated / sensor, the network options of network:CKPT (with the fields in ``network`` replaced, and running
-    on ``device`` where they name no device), else None. ConfigError on a bad spec."""
-    kind, _ = _parse(spec)
+    on ``device`` where they name no device), for multiview:PREDICTOR {"multiview": its options, "inner": the inner
+    predictor's}, else None. ConfigError on a bad spec."""
+    kind, arg = _parse(spec)
+    if kind == PredictorKind.MULTIVIEW:
+        return {"multiview": config.multiview, "inner": predictor_params(_inner(arg), config, device, network)}
     if kind == PredictorKind.SIMULATED:
         return config.simulated
     if kind == PredictorKind.SENSOR:
@@ -72,12 +79,24 @@ def _network(arg: str, params: NetworkPredictorParams) -> NetworkPredictor:
     return predictor
 
 
+def _inner(arg: str) -> str:
+    """The inner spec of multiview:PREDICTOR (ConfigError when empty or itself multiview)."""
+    arg = arg.strip()
+    if not arg:
+        raise ConfigError("predictor spec 'multiview:' needs the predictor it completes: multiview:PREDICTOR, "
+                          "e.g. multiview:network:kitti-small")
+    if _parse(arg)[0] == PredictorKind.MULTIVIEW:
+        raise ConfigError(f"predictor spec 'multiview:{arg}': the inner predictor cannot be multiview itself")
+    return arg
+
+
 def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> Predictor:
     """The predictor a spec string names; with ``sequence`` it is checked against it up front (DataError early).
 
     ``params``: SimulatedPredictorParams / SensorPredictorParams / NetworkPredictorParams or a dict of their
     fields (``predictor_params`` gives the configuration's); for files:DIR a dict of FilesPredictor options
-    (``mask_from_conf``).
+    (``mask_from_conf``); for multiview:PREDICTOR a dict {"multiview": MultiViewParams or a dict of its fields,
+    "inner": the inner predictor's params}.
     """
     kind, arg = _parse(spec)
     if kind == PredictorKind.SIMULATED:
@@ -94,6 +113,16 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
         predictor = FilesPredictor(arg, **opts)
     elif kind == PredictorKind.CONSTANT:
         predictor = ConstantDepthPredictor(parse_depth(arg.strip()))
+    elif kind == PredictorKind.MULTIVIEW:
+        inner_spec, opts = _inner(arg), dict(params or {})
+        unknown = sorted(set(opts) - {"multiview", "inner"})
+        if unknown:
+            raise ConfigError(f"unknown multiview predictor option(s): {', '.join(unknown)} (allowed: multiview, "
+                              "inner)")
+        mv = opts.get("multiview") or MultiViewParams()
+        if isinstance(mv, dict):
+            mv = MultiViewParams(**mv)
+        predictor = MultiViewPredictor(make_predictor(inner_spec, None, params=opts.get("inner")), mv)
     else:  # NetworkPredictor rejects an empty path itself
         predictor = _network(arg.strip(), NetworkPredictorParams.from_any(params))
     if sequence is not None:

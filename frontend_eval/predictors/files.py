@@ -12,14 +12,18 @@ named by the frame's position in the sequence, zero-padded to six digits (``0000
   ``<frame>_conf.npy`` (a depth confidence, as the shared KITTI sample has) is *not* a mask and is ignored unless
   ``mask_from_conf=True``;
 - class scores, optional: ``<frame>_probs.npy`` float32 (C, H, W): taken as probabilities when every value is in
-  [0, 1] and every pixel sums to 1 (±1e-3), otherwise as logits and passed through a softmax.
+  [0, 1] and every pixel sums to 1 (±1e-3), otherwise as logits and passed through a softmax;
+- the prediction's own uncertainty, optional: ``<frame>_sigma.npy`` float32 (H, W), finite and > 0, the prior's
+  standard deviation of inverse depth as a fraction of it (σ0 / μ0 per pixel); it replaces the config's single
+  ``frontend.keyframe.sigma0_ratio`` (a prior that knows where it is good: a sweep's measured pixels beside
+  inpainted ones).
 
 Files stored at another size than the sequence's working resolution are resized (bilinear for inverse depth and
 mask, bilinear per class then renormalised for probabilities) with a one-time warning; a different aspect ratio
 (beyond 2 %) or a wrong number of dimensions is a DataError naming the file.
 
-``write_frame`` writes one frame in this layout (``_invdepth.npy``, ``_mask.npy`` and ``_probs.npy``, float32, each
-file atomically), as ``frontend-eval predict`` stores a network's predictions.
+``write_frame`` writes one frame in this layout (``_invdepth.npy``, ``_mask.npy``, ``_probs.npy`` and
+``_sigma.npy``, float32, each file atomically), as ``frontend-eval predict`` stores a network's predictions.
 """
 
 from __future__ import annotations
@@ -35,12 +39,13 @@ from ..datasets.base import Sequence
 from ..errors import DataError
 from .base import FramePrediction, Predictor, softmax
 
-__all__ = ["DEPTH_KINDS", "FilesPredictor", "frame_files", "read_class_probs", "read_inv_depth", "read_mask",
-           "resize_map", "save_npy", "write_frame"]
+__all__ = ["DEPTH_KINDS", "FilesPredictor", "SIGMA_KIND", "frame_files", "read_class_probs", "read_inv_depth",
+           "read_mask", "read_sigma_ratio", "resize_map", "save_npy", "write_frame"]
 
 DEPTH_KINDS = ("_invdepth.npy", "_depth.npy", "_depth.png")
 MASK_KINDS = ("_mask.npy", "_mask.png")
 PROBS_KIND = "_probs.npy"
+SIGMA_KIND = "_sigma.npy"
 PNG_DEPTH_DIVISOR = 256.0
 
 
@@ -108,6 +113,17 @@ def read_mask(path: Path) -> np.ndarray:
     return a
 
 
+def read_sigma_ratio(path: Path) -> np.ndarray:
+    """The prior's per-pixel σ0 / μ0 (H, W) float32, finite and > 0, from a _sigma.npy."""
+    path = Path(path)
+    a = _check_2d(_load_npy(path), path)
+    bad = ~np.isfinite(a) | (a <= 0)
+    if bad.any():
+        raise DataError(path, f"a sigma ratio (σ0 / μ0) must be finite and > 0; {int(bad.sum())} pixels are not "
+                              f"(e.g. {float(a[bad].flat[0])!r})")
+    return a
+
+
 def read_class_probs(path: Path, num_classes: int | None = None) -> np.ndarray:
     """Class probabilities (C, H, W) float32 from a _probs.npy of probabilities or logits (softmax when not
     normalised)."""
@@ -142,7 +158,7 @@ class FilesPredictor(Predictor):
         self.mask_from_conf = bool(mask_from_conf)
         self.name = f"files:{self.directory}"
         self._warned: set[str] = set()
-        self._layout: dict[str, tuple[Path, str, str | None, bool]] = {}
+        self._layout: dict[str, tuple[Path, str, str | None, bool, bool]] = {}
 
     def _warn_once(self, key: str, message: str) -> None:
         if key not in self._warned:
@@ -161,9 +177,9 @@ class FilesPredictor(Predictor):
         raise DataError(sub, f"no predictions for sequence {sequence.name!r}: expected this folder, "
                              f"or frame files (000000_invdepth.npy, ...) directly in {self.directory}")
 
-    def layout(self, sequence: Sequence) -> tuple[Path, str, str | None, bool]:
-        """(folder, depth suffix, mask suffix or None, has probs), decided from frame 0's files (from the first
-        frame that has any, in a pseudo-label folder whose first frames got no label)."""
+    def layout(self, sequence: Sequence) -> tuple[Path, str, str | None, bool, bool]:
+        """(folder, depth suffix, mask suffix or None, has probs, has sigma), decided from frame 0's files (from the
+        first frame that has any, in a pseudo-label folder whose first frames got no label)."""
         if sequence.name in self._layout:
             return self._layout[sequence.name]
         folder = self.folder(sequence)
@@ -180,18 +196,21 @@ class FilesPredictor(Predictor):
         mask_kinds = MASK_KINDS + (("_conf.npy",) if self.mask_from_conf else ())
         mask = next((s for s in mask_kinds if (folder / f"{stem}{s}").is_file()), None)
         probs = (folder / f"{stem}{PROBS_KIND}").is_file()
-        self._layout[sequence.name] = (folder, depth, mask, probs)
+        sigma = (folder / f"{stem}{SIGMA_KIND}").is_file()
+        self._layout[sequence.name] = (folder, depth, mask, probs, sigma)
         return self._layout[sequence.name]
 
     def files(self, sequence: Sequence, index: int) -> list[Path]:
         """The files frame ``index`` must have under the layout decided from frame 0."""
-        folder, depth, mask, probs = self.layout(sequence)
+        folder, depth, mask, probs, sigma = self.layout(sequence)
         stem = folder / f"{int(index):06d}"
         out = [Path(f"{stem}{depth}")]
         if mask is not None:
             out.append(Path(f"{stem}{mask}"))
         if probs:
             out.append(Path(f"{stem}{PROBS_KIND}"))
+        if sigma:
+            out.append(Path(f"{stem}{SIGMA_KIND}"))
         return out
 
     def check(self, sequence: Sequence) -> None:
@@ -205,9 +224,11 @@ class FilesPredictor(Predictor):
             self.predict_frame(sequence, 0)
 
     def predict_frame(self, sequence: Sequence, index: int) -> FramePrediction:
-        """Inverse depth, outlier mask and class probabilities of frame ``index`` at the working resolution."""
-        folder, depth_kind, mask_kind, has_probs = self.layout(sequence)
+        """Inverse depth, outlier mask, class probabilities and sigma ratio of frame ``index`` at the working
+        resolution."""
+        folder, depth_kind, mask_kind, has_probs, has_sigma = self.layout(sequence)
         paths = self.files(sequence, index)
+        probs_path = paths[-2 if has_sigma else -1]
         hw = (int(sequence.height), int(sequence.width))
         inv = read_inv_depth(paths[0])
         self._check_size(paths[0], inv.shape, hw)
@@ -224,18 +245,27 @@ class FilesPredictor(Predictor):
                                           f"({paths[0].name})")
         probs = None
         if has_probs:
-            probs = read_class_probs(paths[-1], len(sequence.class_names) if sequence.class_names else None)
+            probs = read_class_probs(probs_path, len(sequence.class_names) if sequence.class_names else None)
             if probs.shape[1:] != inv.shape:
-                raise DataError(paths[-1], f"class scores of size {probs.shape[1:]} differ from the inverse depth's "
+                raise DataError(probs_path, f"class scores of size {probs.shape[1:]} differ from the inverse depth's "
                                            f"{inv.shape}")
+        sigma = None
+        if has_sigma:
+            sigma = read_sigma_ratio(paths[-1])
+            if sigma.shape != inv.shape:
+                raise DataError(paths[-1], f"sigma ratio shape {sigma.shape} differs from the inverse depth's "
+                                           f"{inv.shape} ({paths[0].name})")
         if inv.shape != hw:
             inv = resize_map(inv, hw)  # bilinear of values > 0 stays > 0
             mask = np.clip(resize_map(mask, hw), 0.0, 1.0)
+            if sigma is not None:
+                sigma = resize_map(sigma, hw)
             if probs is not None:
                 probs = resize_map(probs, hw)
                 probs = probs / probs.sum(axis=0, keepdims=True)
         return FramePrediction(inv.astype(np.float32), mask.astype(np.float32),
-                               None if probs is None else probs.astype(np.float32))
+                               None if probs is None else probs.astype(np.float32),
+                               None if sigma is None else sigma.astype(np.float32))
 
     def _check_size(self, path: Path, stored: tuple[int, int], hw: tuple[int, int]) -> None:
         """DataError on a different aspect ratio; a one-time warning when only the size differs."""
@@ -260,16 +290,17 @@ def save_npy(path: Path, array) -> None:
     atomic_write(path, lambda f: np.save(f, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False))
 
 
-def write_frame(folder: Path, index: int, inv_depth, inlier_prob, class_probs) -> None:
-    """Write one frame's inverse depth (H, W) 1/m, outlier mask (H, W) and class probabilities (C, H, W) or None,
-    each file atomically, class probabilities first and inverse depth last (a frame whose inverse depth exists is
-    complete); a stale _probs.npy of the frame is removed when there are none."""
+def write_frame(folder: Path, index: int, inv_depth, inlier_prob, class_probs, sigma_ratio=None) -> None:
+    """Write one frame's inverse depth (H, W) 1/m, outlier mask (H, W), class probabilities (C, H, W) or None and
+    sigma ratio (H, W) or None, each file atomically, inverse depth last (a frame whose inverse depth exists is
+    complete); a stale _probs.npy or _sigma.npy of the frame is removed when there is none."""
     paths = frame_files(folder, index, class_probs is not None)
-    if class_probs is not None:
-        save_npy(paths[2], class_probs)
-    else:
-        stale = folder / f"{int(index):06d}{PROBS_KIND}"
-        if stale.exists():
-            stale.unlink()
+    stem = folder / f"{int(index):06d}"
+    for kind, array in ((PROBS_KIND, class_probs), (SIGMA_KIND, sigma_ratio)):
+        path = Path(f"{stem}{kind}")
+        if array is not None:
+            save_npy(path, array)
+        elif path.exists():
+            path.unlink()
     save_npy(paths[1], inlier_prob)
     save_npy(paths[0], inv_depth)

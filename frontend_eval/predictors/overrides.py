@@ -26,7 +26,7 @@ class AllOnesMask(Predictor):
     def predict_frame(self, sequence: Sequence, index: int) -> FramePrediction:
         """The wrapped prediction of keyframe ``index`` with inlier probability 1 everywhere."""
         f = self.inner.predict_frame(sequence, index)
-        return FramePrediction(f.inv_depth, np.ones_like(f.inlier_prob), f.class_probs)
+        return FramePrediction(f.inv_depth, np.ones_like(f.inlier_prob), f.class_probs, f.sigma_ratio)
 
     def predict(self, sequence: Sequence, indices: list[int]) -> Prediction:
         """The wrapped batch prediction with inlier probability 1 everywhere."""

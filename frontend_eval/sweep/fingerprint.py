@@ -65,6 +65,9 @@ def sequence_fingerprint(seq) -> dict:
 def predictor_fingerprint(spec: str, seq, network_params=None) -> dict | None:
     """What identifies the files a predictor reads for ``seq`` (None for predictors computed from the dataset)."""
     kind, _, arg = spec.strip().partition(":")
+    if kind == "multiview":  # its own options are in the config; the inner predictor's files identify it
+        inner = network_params.get("inner") if isinstance(network_params, dict) else None
+        return {"multiview": predictor_fingerprint(arg, seq, inner)}
     if kind == "files":
         root = Path(arg)
         folder = root / seq.name if (root / seq.name).is_dir() else root

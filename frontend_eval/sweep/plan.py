@@ -24,7 +24,7 @@ class Source:
     root: str  # dataset folder
     kind: str | None  # reader kind (None: detected)
     config: Config  # the resolved configuration for this source
-    predictor: str  # predictor spec (simulated, files:DIR, sensor, network:CKPT, constant:METRES)
+    predictor: str  # predictor spec (simulated, files:DIR, sensor, network:CKPT, constant:METRES, multiview:PREDICTOR)
     sequences: tuple[str, ...] = ()  # the sequences to run (empty: all)
     label: str = ""  # a short name for messages (default: the folder)
 

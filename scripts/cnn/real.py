@@ -2,14 +2,17 @@
 frames none of them trained on, and write results/cnn/real (tables, per-snippet CSVs, figures).
 
     python scripts/cnn/real.py [--shared ../shared] [--work ~/.cache/frontend-eval/cnn-real] [--out results/cnn/real]
-                               [--variants "a;b"] [--shipped]
+                               [--variants "a;b"] [--shipped] [--multiview] [--merge]
 
 Held out: KITTI 07 frames 100-159 (every 5-frame snippet starting at frame >= 100: 56 snippets) and all of turn_51
 (``kitti_odometry_sample``, 47 snippets); the variants train on 07 frames 0-99 only (pseudo-labels: the shared MVS
 prior of those frames) and, where named, on synthetic streets (``synth``, exact depth), on the colour city street
 (pseudo-labels made here by ``frontend-eval pseudo-labels``: ORB poses, no ground truth) or self-supervised on the
 real video (07 frames 0-99, turn_51, the city street). ``--shipped`` also runs the
-shipped ``network:kitti-small`` (float16), the model the tables report first. orb_short, the constant-depth floor and
+shipped ``network:kitti-small`` (float16), the model the tables report first; ``--multiview`` runs
+``multiview:network:kitti-small`` (the shipped network completed by each keyframe's plane sweep over its neighbours,
+ORB poses; on the whole of 07, so the windows of frames 100 and 101 reach back as an online system's would, then
+scored on the held-out snippets like the rest). orb_short, the constant-depth floor and
 the MVS prior are read from results/real's per-snippet CSVs (the same code, the same snippets).
 Run it alone on the machine: trainings take ~8 min each on 2 cores, each evaluation ~2 min.
 """
@@ -38,6 +41,7 @@ from frontend_eval.models.registry import DEFAULT_KITTI, SHIPPED  # noqa: E402
 
 SETTINGS = ("full", "om_dw", "pu_dw", "om_pu", "none")
 SHIPPED_ESPNET = "kitti-small + ESPNet movable-class prior"
+MULTIVIEW = "kitti-small + multiview sweep (ORB poses)"
 MOVABLE_Q = 0.3  # inlier probability of a movable-class pixel in that variant
 HELD_OUT_START = 100  # 07 frames >= this are never trained on
 CONFIG = ROOT / "scripts" / "cnn" / "train_kitti_labels.yaml"
@@ -213,10 +217,13 @@ def table_one(d: pd.DataFrame, seq: str) -> pd.DataFrame:
 
 
 def figure_along(d: pd.DataFrame, seq: str, shipped: str, path: Path) -> None:
-    """Per-snippet Zhou ATE along the sequence: the shipped network (five settings), orb_short, the MVS prior, the
-    constant floor; log scale, failed snippets as x."""
-    fig, ax = plt.subplots(figsize=(11, 4.2))
-    keep = d[(d.sequence == seq) & ((d.prior == shipped) | (d.method_setting.isin(["orb_short", "frontend/full"])))]
+    """Per-snippet Zhou ATE along the sequence: the shipped network (five settings), the multiview prior, orb_short,
+    the MVS prior and the constant floor (full setting); log scale, failed snippets as x. The trained variants are
+    in the tables only (their lines would hide these)."""
+    fig, ax = plt.subplots(figsize=(11, 4.8))
+    others = {MULTIVIEW, "mvs", "constant 15 m", "orb_short"}
+    keep = d[(d.sequence == seq) & ((d.prior == shipped)
+                                    | (d.prior.isin(others) & d.method_setting.isin(["orb_short", "frontend/full"])))]
     for (prior, ms), g in keep.groupby(["prior", "method_setting"], sort=False):
         g = g.sort_values("start")
         bold = ms in ("frontend/full", "orb_short")
@@ -227,8 +234,10 @@ def figure_along(d: pd.DataFrame, seq: str, shipped: str, path: Path) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("snippet start frame")
     ax.set_ylabel("Zhou ATE (m)")
-    ax.set_title(f"{seq}: per-snippet Zhou ATE, frames no network trained on")
-    ax.legend(fontsize=7, ncol=3)
+    seen = (f"frames {HELD_OUT_START}-159, which no network trained on" if seq == "07"
+            else "frames the shipped network trained on")
+    ax.set_title(f"{seq}: per-snippet Zhou ATE, {seen}", fontsize=10)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.14))
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -266,15 +275,19 @@ def merged(out: Path, rows: list[pd.DataFrame], walls: list[dict], reference_pri
 
 def main() -> None:
     ap = arguments(__doc__.splitlines()[0])
-    ap.add_argument("--variants", default=None, help="semicolon-separated variant names (default: all)")
+    ap.add_argument("--variants", default=None,
+                    help='semicolon-separated variant names (default: all; "" for none)')
     ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
+    ap.add_argument("--multiview", action="store_true",
+                    help="also evaluate multiview:network:kitti-small (inference only, about 15 min)")
     ap.add_argument("--merge", action="store_true",
                     help="keep the rows of the variants not run now from --out's per_snippet.csv and "
                          "training_wall_time.csv (add or redo one variant without the others' checkpoints)")
     args = ap.parse_args()
     shared, work, out = folders(args)
     plans = stages(shared, work)
-    names = [n.strip() for n in args.variants.split(";")] if args.variants else list(plans)
+    # --variants "" trains nothing (with --shipped / --multiview --merge: only those evaluations)
+    names = [n.strip() for n in args.variants.split(";") if n.strip()] if args.variants is not None else list(plans)
     if any("synth_train" in a for n in names for stage in plans[n] for a in stage):
         synth_data(work)
     if CITY in names:
@@ -290,6 +303,8 @@ def main() -> None:
         rows.insert(0, evaluate("network:kitti-small", shipped, shared, work))
         rows.append(evaluate("network:kitti-small", f"{SHIPPED_ESPNET} (q {MOVABLE_Q})", shared, work,
                              ("full", "om_dw", "om_pu"), espnet_config(work, MOVABLE_Q)))
+    if args.multiview:
+        rows.append(evaluate("multiview:network:kitti-small", MULTIVIEW, shared, work))
     refs = references()
     if args.merge:
         rows, walls = merged(out, rows, walls, set(refs.prior))
@@ -306,12 +321,12 @@ def main() -> None:
     for seq in ("07", "turn_51"):
         t = table_one(d, seq)
         if seq == "turn_51":
-            learned = t.prior.isin([*TRAINS_ON_TURN51, shipped]) | t.prior.str.startswith(SHIPPED_ESPNET)
+            learned = t.prior.isin([*TRAINS_ON_TURN51, shipped, MULTIVIEW]) | t.prior.str.startswith(SHIPPED_ESPNET)
             t.insert(2, "trained_on", ["yes" if v else ("no" if p in plans else "") for v, p in
                                        zip(learned, t.prior)])
         t.to_csv(out / f"summary_{seq}.csv", index=False)
         report += [f"## {seq}", "", md(t), ""]
-        if args.shipped:
+        if (d.prior == shipped).any():
             figure_along(d, seq, shipped, out / f"ate_along_{seq}.png")
     report += ["## Training wall time (2-core CPU)", "", md(pd.DataFrame(walls).drop(columns="checkpoint")), ""]
     (out / "summary.md").write_text("\n".join(report))

@@ -457,7 +457,7 @@ def test_predictor_params_pick_the_configs_section():
     assert predictor_params(" sensor ", cfg, "cuda") is cfg.sensor
     assert predictor_params("files:/tmp/x", cfg) is None
     with pytest.raises(ConfigError, match=r"unknown predictor 'magic' \(valid: simulated, files:DIR, sensor, "
-                                          r"network:CKPT, constant:METRES\)"):
+                                          r"network:CKPT, constant:METRES, multiview:PREDICTOR\)"):
         predictor_params("magic", cfg)
 
 
