@@ -24,6 +24,17 @@ def device(request) -> torch.device:
     return dev
 
 
+@pytest.fixture(scope="session")
+def street5(tmp_path_factory):
+    """A 5-frame synthetic street at 128x416, seed 3 (depth ground truth, exact poses), rendered once for the suite:
+    the dataset root the pseudo-label and multiview tests sweep."""
+    from frontend_eval.datasets import synthetic
+
+    root = tmp_path_factory.mktemp("street5")
+    synthetic.generate("street", root, frames=5, seed=3, height=128, width=416)
+    return root
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """torch on one thread for a module's tests (tiny convolutions run fastest so, and stay fast on a busy 2-core

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 from frontend_eval.cli.main import main
 
-from frontend_eval.datasets import open_dataset, synthetic
+from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import DataError
 from frontend_eval.mvs.pseudo_labels import MANIFEST, PseudoLabelParams, label_frame, unlabelled_frames, window
 from frontend_eval.training.labels import DepthLabelFrames, FileDepthLabels
@@ -32,11 +32,9 @@ def test_windows_stay_inside_the_sequence():
 
 
 @pytest.fixture(scope="module")
-def street(tmp_path_factory):
-    """A 5-frame synthetic street at 128x416 (depth ground truth, exact poses)."""
-    root = tmp_path_factory.mktemp("pl_street")
-    synthetic.generate("street", root, frames=5, seed=3, height=H, width=W)
-    return root
+def street(street5):
+    """The suite's 5-frame synthetic street at 128x416 (depth ground truth, exact poses; tests/conftest.py)."""
+    return street5
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from frontend_eval.cli.main import main
 
 from frontend_eval.config import load_config
-from frontend_eval.datasets import open_dataset, synthetic
+from frontend_eval.datasets import open_dataset
 from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.frontend.keyframe_prior import keyframe_prior
 from frontend_eval.frontend.keyframes import check_prediction, keyframe_depth_prior
@@ -70,11 +70,9 @@ def test_bad_multiview_options_are_refused_by_name():
 
 
 @pytest.fixture(scope="module")
-def street_root(tmp_path_factory):
-    """A 5-frame synthetic street at 128x416 (depth ground truth)."""
-    root = tmp_path_factory.mktemp("mv_street")
-    synthetic.generate("street", root, frames=5, seed=3, height=H, width=W)
-    return root
+def street_root(street5):
+    """The suite's 5-frame synthetic street at 128x416 (depth ground truth; tests/conftest.py)."""
+    return street5
 
 
 @pytest.fixture(scope="module")
