@@ -228,7 +228,8 @@ class FilesPredictor(Predictor):
         resolution."""
         folder, depth_kind, mask_kind, has_probs, has_sigma = self.layout(sequence)
         paths = self.files(sequence, index)
-        probs_path = paths[-2 if has_sigma else -1]
+        stem = folder / f"{int(index):06d}"
+        probs_path, sigma_path = Path(f"{stem}{PROBS_KIND}"), Path(f"{stem}{SIGMA_KIND}")
         hw = (int(sequence.height), int(sequence.width))
         inv = read_inv_depth(paths[0])
         self._check_size(paths[0], inv.shape, hw)
@@ -239,10 +240,7 @@ class FilesPredictor(Predictor):
                                             "to use it as one)"))
             mask = np.ones(inv.shape, dtype=np.float32)
         else:
-            mask = read_mask(paths[1])
-            if mask.shape != inv.shape:
-                raise DataError(paths[1], f"mask shape {mask.shape} differs from the inverse depth's {inv.shape} "
-                                          f"({paths[0].name})")
+            mask = _like_inv_depth(read_mask(paths[1]), "mask", paths[1], inv, paths[0])
         probs = None
         if has_probs:
             probs = read_class_probs(probs_path, len(sequence.class_names) if sequence.class_names else None)
@@ -251,10 +249,7 @@ class FilesPredictor(Predictor):
                                            f"{inv.shape}")
         sigma = None
         if has_sigma:
-            sigma = read_sigma_ratio(paths[-1])
-            if sigma.shape != inv.shape:
-                raise DataError(paths[-1], f"sigma ratio shape {sigma.shape} differs from the inverse depth's "
-                                           f"{inv.shape} ({paths[0].name})")
+            sigma = _like_inv_depth(read_sigma_ratio(sigma_path), "sigma ratio", sigma_path, inv, paths[0])
         if inv.shape != hw:
             inv = resize_map(inv, hw)  # bilinear of values > 0 stays > 0
             mask = np.clip(resize_map(mask, hw), 0.0, 1.0)
@@ -276,6 +271,13 @@ class FilesPredictor(Predictor):
                                   f"resolution {hw[0]}x{hw[1]}")
         self._warn_once("resize", f"{path.parent}: predictions stored at {stored[0]}x{stored[1]}, resized bilinearly "
                                   f"to the working resolution {hw[0]}x{hw[1]}")
+
+
+def _like_inv_depth(a: np.ndarray, what: str, path: Path, inv: np.ndarray, inv_path: Path) -> np.ndarray:
+    """``a`` when it has the inverse depth's shape; DataError naming ``path`` (and the depth file) otherwise."""
+    if a.shape != inv.shape:
+        raise DataError(path, f"{what} shape {a.shape} differs from the inverse depth's {inv.shape} ({inv_path.name})")
+    return a
 
 
 def frame_files(folder: Path, index: int, probs: bool) -> list[Path]:
