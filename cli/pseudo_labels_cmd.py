@@ -50,7 +50,7 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
 
     from frontend_eval.atomic import writable_folder
     from frontend_eval.datasets import open_dataset
-    from frontend_eval.mvs.pseudo_labels import PseudoLabelParams, label_sequence
+    from frontend_eval.mvs.pseudo_labels import PseudoLabelParams, label_sequence, orb_resolution
     from frontend_eval.training.labels import frame_range, restrict_frames
 
     params = PseudoLabelParams(radius=radius, poses=poses)
@@ -63,7 +63,7 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
 
             raise DataError(seq.root, f"sequence {seq.name!r} has no ground-truth poses (use --poses orb)")
         orb_seq = None
-        own = tuple(getattr(seq, "src_hw", None) or (seq.height, seq.width))  # the images' own resolution
+        own = orb_resolution(seq)
         if poses == "orb" and own != (seq.height, seq.width):
             orb_seq = open_dataset(root, kind=seq.kind, size=own).sequence(seq.name)
         if span is not None:

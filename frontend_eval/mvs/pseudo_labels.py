@@ -32,7 +32,7 @@ from ..validation import check_rules
 from .plane_sweep import PlaneSweepParams, fill, sweep
 
 __all__ = ["MANIFEST", "POSE_SOURCES", "FrameLabel", "PseudoLabelParams", "label_frame", "label_sequence",
-           "read_manifest", "unlabelled_frames", "window"]
+           "orb_resolution", "read_manifest", "unlabelled_frames", "window"]
 
 MANIFEST = "pseudo_labels.json"
 POSE_SOURCES = ("orb", "ground-truth")
@@ -79,6 +79,12 @@ def window(index: int, n: int, radius: int) -> list[int]:
     size = min(2 * radius + 1, n)
     start = min(max(index - radius, 0), n - size)
     return list(range(start, start + size))
+
+
+def orb_resolution(seq: Sequence) -> tuple[int, int]:
+    """(H, W) ORB runs at: the images' own resolution where the sequence knows it (at KITTI's 128x416 working size
+    ORB's poses are far worse), else the working one."""
+    return tuple(int(v) for v in (getattr(seq, "src_hw", None) or (seq.height, seq.width)))
 
 
 def _halves(offsets: list[int]) -> tuple[list[int], list[int]]:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..datasets.base import Sequence, load_gray, scale_intrinsics
-from ..mvs.pseudo_labels import FrameLabel, PseudoLabelParams, label_frame, window
+from ..mvs.pseudo_labels import FrameLabel, PseudoLabelParams, label_frame, orb_resolution, window
 from ..validation import check_rules
 from .base import FramePrediction, Prediction, Predictor, stack_predictions
 
@@ -98,7 +98,7 @@ class MultiViewPredictor(Predictor):
         frames = window(index, len(sequence), self.params.radius)
         grays = {j: sequence.gray(j) for j in frames}
         hw = (int(sequence.height), int(sequence.width))
-        own = tuple(getattr(sequence, "src_hw", None) or hw)
+        own = orb_resolution(sequence)
         images = getattr(sequence, "images", None)
         if own != hw and images is not None:
             orb_grays = {j: load_gray(images[j], own) for j in frames}
