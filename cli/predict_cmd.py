@@ -113,7 +113,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
     Example:
       frontend-eval predict --data /tmp/s --predictor network:runs/train_depth --out /tmp/pred
       frontend-eval run --data /tmp/s --predictor files:/tmp/pred
-      frontend-eval predict --data KITTI --predictor multiview:network:kitti-small --out /tmp/mv  (~4 s a frame)
+      frontend-eval predict --data KITTI --predictor multiview:network:kitti-small --out /tmp/mv  (~2 s a frame)
     """
     from frontend_eval import __version__
     from frontend_eval.atomic import atomic_write_text, writable_folder

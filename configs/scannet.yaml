@@ -100,6 +100,7 @@ predictor:  # Error levels of the predictors that have any, and the network and 
     movable_classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]  # Cityscapes classes whose probabilities sum to P_movable, names
   multiview:  # Options of the multiview predictor (the sweep's own knobs: ``PlaneSweepParams``' defaults).
     radius: 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
+    window: centred  # 'centred': radius frames each side; 'past': the 2 radius frames before the keyframe
     sigma_measured: 0.03  # sigma0 / mu0 of a pixel the sweep measured (its median error on KITTI 07: 2-3 %), -
     sigma_filled: 0.2  # sigma0 / mu0 of the others, the inner prediction's (the shipped network on an unseen street: 0.20-0.23), -
     filled_inlier_scale: 0.5  # the inner mask is multiplied by this where the sweep measured nothing, -

@@ -11,7 +11,9 @@ poses; ``pseudo_labels`` normalises each window so one frame-to-frame step is 1)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -72,9 +74,29 @@ class SweepResult:
     halves_disagree: torch.Tensor  # float32, planes between the two halves' best planes
 
 
+@lru_cache(maxsize=8)
+def _box_count(height: int, width: int, window: int) -> torch.Tensor:
+    """How many pixels of each pixel's window x window box lie inside the height x width image, float32 (H, W)."""
+    r = window // 2
+
+    def along(n: int) -> np.ndarray:
+        i = np.arange(n)
+        return np.minimum(i + r, n - 1) - np.maximum(i - r, 0) + 1
+
+    return torch.from_numpy(np.outer(along(height), along(width)).astype(np.float32))
+
+
 def box_mean(x: torch.Tensor, window: int) -> torch.Tensor:
-    """Mean over the window x window box around each pixel (borders: over the part inside), x (N, 1, H, W)."""
-    return F.avg_pool2d(x, window, stride=1, padding=window // 2, count_include_pad=False)
+    """Mean over the window x window box around each pixel (borders: over the part inside), x (N, C, H, W); on the
+    CPU by OpenCV's box filter (about 10x torch's avg_pool2d there), elsewhere by avg_pool2d."""
+    if x.device.type != "cpu" or x.dtype != torch.float32 or x.requires_grad:
+        return F.avg_pool2d(x, window, stride=1, padding=window // 2, count_include_pad=False)
+    N, C, H, W = x.shape
+    src = x.detach().contiguous().numpy().reshape(N * C, H, W)
+    sums = np.empty_like(src)
+    for i in range(N * C):
+        cv2.boxFilter(src[i], -1, (window, window), dst=sums[i], normalize=False, borderType=cv2.BORDER_CONSTANT)
+    return torch.from_numpy(sums.reshape(N, C, H, W)) / _box_count(H, W, window)
 
 
 def zncc(ref: torch.Tensor, ref_mean: torch.Tensor, ref_var: torch.Tensor, img: torch.Tensor, window: int,
@@ -95,21 +117,22 @@ def plane_homography(K: torch.Tensor, T_src_ref: torch.Tensor) -> tuple[torch.Te
 def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tensor, inv_depths: torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The source image ``img`` (H, W) resampled at each reference pixel's projection for each plane:
-    (warped (D, 1, H, W), inside (D, 1, H, W) float, source pixel positions (D, H, W, 2)), float32."""
+    (warped (D, 1, H, W), inside (D, 1, H, W) float, source pixel positions (D, H, W, 2)), float32 (A p in float64,
+    the per-plane sums and divisions in float32: the sampling grid is float32 anyway)."""
     H, W = img.shape
     A, b = plane_homography(K.double(), T_src_ref.double())
     v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    p = torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)
-    q = (A @ p)[None] + inv_depths[:, None, None] * b[None, :, None]  # (D, 3, HW)
+    Ap = (A @ torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)).float()
+    q = Ap[None] + inv_depths.float()[:, None, None] * b.float()[None, :, None]  # (D, 3, HW)
     z = q[:, 2]
     front = z > 1e-9
     uv = q[:, :2] / torch.where(front, z, torch.ones_like(z))[:, None]
-    grid = torch.stack([2 * uv[:, 0] / (W - 1) - 1, 2 * uv[:, 1] / (H - 1) - 1], -1).reshape(-1, H, W, 2)
+    grid = torch.stack([uv[:, 0] * (2 / (W - 1)) - 1, uv[:, 1] * (2 / (H - 1)) - 1], -1).reshape(-1, H, W, 2)
     inside = front.reshape(-1, H, W) & (grid.abs() <= 1).all(-1)
-    grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0)).float()
+    grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0))
     src = img[None, None].float().expand(len(inv_depths), 1, H, W)
     warped = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-    return warped, inside[:, None].float(), uv.reshape(-1, 2, H, W).permute(0, 2, 3, 1).float()
+    return warped, inside[:, None].float(), uv.reshape(-1, 2, H, W).permute(0, 2, 3, 1)
 
 
 def _refine(scores: torch.Tensor, best: torch.Tensor) -> torch.Tensor:

@@ -32,7 +32,7 @@ from ..validation import check_rules
 from .plane_sweep import PlaneSweepParams, fill, sweep
 
 __all__ = ["MANIFEST", "POSE_SOURCES", "FrameLabel", "PseudoLabelParams", "label_frame", "label_sequence",
-           "orb_resolution", "read_manifest", "unlabelled_frames", "window"]
+           "orb_resolution", "past_window", "read_manifest", "unlabelled_frames", "window"]
 
 MANIFEST = "pseudo_labels.json"
 POSE_SOURCES = ("orb", "ground-truth")
@@ -81,6 +81,12 @@ def window(index: int, n: int, radius: int) -> list[int]:
     return list(range(start, start + size))
 
 
+def past_window(index: int, radius: int) -> list[int]:
+    """The keyframe and the 2 radius frames before it (fewer near the sequence start): what an online front-end has
+    seen when ``index`` arrives."""
+    return list(range(max(index - 2 * radius, 0), index + 1))
+
+
 def orb_resolution(seq: Sequence) -> tuple[int, int]:
     """(H, W) ORB runs at: the images' own resolution where the sequence knows it (at KITTI's 128x416 working size
     ORB's poses are far worse), else the working one."""
@@ -113,11 +119,14 @@ def _window_poses(frames: list[int], seq: Sequence, orb_images, orb_K, params: P
     return res.T_c0_c, ""
 
 
-def label_frame(index: int, seq: Sequence, grays, orb_images, orb_K, params: PseudoLabelParams) -> FrameLabel:
+def label_frame(index: int, seq: Sequence, grays, orb_images, orb_K, params: PseudoLabelParams,
+                frames: list[int] | None = None) -> FrameLabel:
     """Frame ``index``'s pseudo-label: grays[i] are the frames at the label resolution (seq.K), orb_images[i] at
-    the resolution of orb_K."""
+    the resolution of orb_K; ``frames``: the window swept over, ``index`` among them (default: ``window``)."""
     start = time.perf_counter()
-    frames = window(index, len(seq), params.radius)
+    frames = window(index, len(seq), params.radius) if frames is None else list(frames)
+    if index not in frames:
+        raise ValueError(f"frame {index} is not in its window {frames}")
     if len(frames) < 3:
         return FrameLabel(index, None, None, f"its window has {len(frames)} frames (need 3)")
     T, why = _window_poses(frames, seq, orb_images, orb_K, params)

@@ -8,10 +8,12 @@ measured pixels narrow, the network's wide, and their inlier probability lowered
 tracking leans on what was measured. The output stays in the inner prediction's units: the sweep's inverse depth (in
 1 / frame step under ORB poses) is scaled to the inner one by the median ratio over the measured pixels.
 
-The keyframe's window reaches ``radius`` frames to each side, so a front-end using this prior waits ``radius`` frames
-after a keyframe before it has its prior (as a delayed-keyframe system does). Where the window's ORB poses fail or
-too few pixels are confident, the frame falls back to the inner prediction with ``sigma_filled`` everywhere (a
-warning names the frame and why).
+The keyframe's window (``window``): ``centred`` reaches ``radius`` frames to each side, so a front-end using this prior
+waits ``radius`` frames after a keyframe before it has its prior (as a delayed-keyframe system does), and the sweep
+sees the frames that the keyframe is then tracked against; ``past`` takes the 2 ``radius`` frames before the keyframe,
+what an online front-end has already seen, so the posterior update measures from frames the prior never saw. Where
+the window's ORB poses fail or too few pixels are confident (or, ``past``, the sequence has started too recently), the
+frame falls back to the inner prediction with ``sigma_filled`` everywhere (a warning names the frame and why).
 """
 
 from __future__ import annotations
@@ -22,14 +24,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..datasets.base import Sequence, load_gray, scale_intrinsics
-from ..mvs.pseudo_labels import FrameLabel, PseudoLabelParams, label_frame, orb_resolution, window
+from ..mvs.pseudo_labels import FrameLabel, PseudoLabelParams, label_frame, orb_resolution, past_window, window
 from ..validation import check_rules
 from .base import FramePrediction, Prediction, Predictor, stack_predictions
 
-__all__ = ["MultiViewParams", "MultiViewPredictor", "combine"]
+__all__ = ["WINDOWS", "MultiViewParams", "MultiViewPredictor", "combine"]
+
+WINDOWS = ("centred", "past")
 
 _RULES = [
     ("radius", lambda v: v < 1, ">= 1"),
+    ("window", lambda v: v not in WINDOWS, f"one of {', '.join(WINDOWS)}"),
     ("sigma_measured", lambda v: not v > 0, "> 0"),
     ("sigma_filled", lambda v: not v > 0, "> 0"),
     ("filled_inlier_scale", lambda v: not 0 <= v <= 1, "in [0, 1]"),
@@ -43,6 +48,7 @@ class MultiViewParams:
     """Options of the multiview predictor (the sweep's own knobs: ``PlaneSweepParams``' defaults)."""
 
     radius: int = 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
+    window: str = "centred"  # 'centred': radius frames each side; 'past': the 2 radius frames before the keyframe
     sigma_measured: float = 0.03  # sigma0 / mu0 of a pixel the sweep measured (its median error on KITTI 07: 2-3 %), -
     sigma_filled: float = 0.2  # sigma0 / mu0 of the others, the inner prediction's (the shipped network on an unseen
     # street: 0.20-0.23), -
@@ -91,11 +97,17 @@ class MultiViewPredictor(Predictor):
         """The inner predictor's check."""
         self.inner.check(sequence)
 
+    def frames(self, index: int, n: int) -> list[int]:
+        """The window keyframe ``index`` of an ``n``-frame sequence is swept over (``window``)."""
+        if self.params.window == "past":
+            return past_window(index, self.params.radius)
+        return window(index, n, self.params.radius)
+
     def sweep(self, sequence: Sequence, index: int) -> FrameLabel:
         """The plane sweep of keyframe ``index`` over its window at the working resolution, poses from ORB on the
         images at their own resolution where the sequence reads image files (as ``frontend-eval pseudo-labels``:
         at KITTI's 128x416 ORB's poses are far worse); a warning names a frame that gets no measurement, once."""
-        frames = window(index, len(sequence), self.params.radius)
+        frames = self.frames(index, len(sequence))
         grays = {j: sequence.gray(j) for j in frames}
         hw = (int(sequence.height), int(sequence.width))
         own = orb_resolution(sequence)
@@ -105,7 +117,7 @@ class MultiViewPredictor(Predictor):
             orb_K = scale_intrinsics(np.asarray(sequence.K, np.float64), hw, own)
         else:
             orb_grays, orb_K = grays, np.asarray(sequence.K, np.float64)
-        label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels())
+        label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels(), frames)
         if label.inv_depth is None and (sequence.name, index) not in self.fallbacks:
             self.fallbacks[(sequence.name, index)] = label.reason
             warnings.warn(f"{self.name}: frame {index} of {sequence.name!r} has the inner prediction only "

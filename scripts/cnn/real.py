@@ -12,7 +12,8 @@ real video (07 frames 0-99, turn_51, the city street). ``--shipped`` also runs t
 shipped ``network:kitti-small`` (float16), the model the tables report first; ``--multiview`` runs
 ``multiview:network:kitti-small`` (the shipped network completed by each keyframe's plane sweep over its neighbours,
 ORB poses; on the whole of 07, so the windows of frames 100 and 101 reach back as an online system's would, then
-scored on the held-out snippets like the rest). orb_short, the constant-depth floor and
+scored on the held-out snippets like the rest), once with the window centred on the keyframe (the default) and once
+on the 4 frames before it (``predictor.multiview.window: past``). orb_short, the constant-depth floor and
 the MVS prior are read from results/real's per-snippet CSVs (the same code, the same snippets).
 Run it alone on the machine: trainings take ~8 min each on 2 cores, each evaluation ~2 min.
 """
@@ -42,6 +43,7 @@ from frontend_eval.models.registry import DEFAULT_KITTI, SHIPPED  # noqa: E402
 SETTINGS = ("full", "om_dw", "pu_dw", "om_pu", "none")
 SHIPPED_ESPNET = "kitti-small + ESPNet movable-class prior"
 MULTIVIEW = "kitti-small + multiview sweep (ORB poses)"
+MULTIVIEW_PAST = "kitti-small + multiview sweep over the 4 frames before (ORB poses)"
 MOVABLE_Q = 0.3  # inlier probability of a movable-class pixel in that variant
 HELD_OUT_START = 100  # 07 frames >= this are never trained on
 CONFIG = ROOT / "scripts" / "cnn" / "train_kitti_labels.yaml"
@@ -169,6 +171,17 @@ def derived_config(work: Path, base: Path, name: str, **training) -> Path:
     return path
 
 
+def multiview_past_config(work: Path) -> Path:
+    """The kitti preset with the multiview predictor's window on the keyframe's past (``window: past``)."""
+    from frontend_eval.config import preset_yaml
+
+    data = yaml.safe_load(preset_yaml("kitti"))
+    data["predictor"]["multiview"]["window"] = "past"
+    path = work / "multiview_past.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def espnet_config(work: Path, q: float) -> Path:
     """The kitti preset with the shipped ESPNet as the semantic network and its movable-class prior at q."""
     from frontend_eval.config import preset_yaml
@@ -279,7 +292,8 @@ def main() -> None:
                     help='semicolon-separated variant names (default: all; "" for none)')
     ap.add_argument("--shipped", action="store_true", help="also evaluate the shipped network:kitti-small")
     ap.add_argument("--multiview", action="store_true",
-                    help="also evaluate multiview:network:kitti-small (inference only, about 15 min)")
+                    help="also evaluate multiview:network:kitti-small, its window centred and on the past "
+                         "(inference only, about 20 min)")
     ap.add_argument("--merge", action="store_true",
                     help="keep the rows of the variants not run now from --out's per_snippet.csv and "
                          "training_wall_time.csv (add or redo one variant without the others' checkpoints)")
@@ -305,6 +319,8 @@ def main() -> None:
                              ("full", "om_dw", "om_pu"), espnet_config(work, MOVABLE_Q)))
     if args.multiview:
         rows.append(evaluate("multiview:network:kitti-small", MULTIVIEW, shared, work))
+        rows.append(evaluate("multiview:network:kitti-small", MULTIVIEW_PAST, shared, work,
+                             config=multiview_past_config(work)))
     refs = references()
     if args.merge:
         rows, walls = merged(out, rows, walls, set(refs.prior))
@@ -321,7 +337,8 @@ def main() -> None:
     for seq in ("07", "turn_51"):
         t = table_one(d, seq)
         if seq == "turn_51":
-            learned = t.prior.isin([*TRAINS_ON_TURN51, shipped, MULTIVIEW]) | t.prior.str.startswith(SHIPPED_ESPNET)
+            learned = (t.prior.isin([*TRAINS_ON_TURN51, shipped, MULTIVIEW, MULTIVIEW_PAST])
+                       | t.prior.str.startswith(SHIPPED_ESPNET))
             t.insert(2, "trained_on", ["yes" if v else ("no" if p in plans else "") for v, p in
                                        zip(learned, t.prior)])
         t.to_csv(out / f"summary_{seq}.csv", index=False)

@@ -43,6 +43,23 @@ def test_the_plane_warp_moves_a_pixel_by_the_disparity_of_its_inverse_depth():
     assert bool(inside[2, 0, 0, 0]) and not bool(inside[2, 0, 0, -1])  # 25 px right of the last column: outside
 
 
+def test_the_box_mean_averages_over_the_part_of_the_window_inside_the_image():
+    """A 7x7 box: at the corner it is the mean of the 4x4 block there, in the interior of the full 7x7 block, next to
+    an edge of the 7x4 part inside; the OpenCV path (CPU float32) and torch's avg_pool2d path (float64) agree with a
+    loop over each pixel's window."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 1, (2, 1, 10, 12))
+    want = np.empty_like(x)
+    for i in range(10):
+        for j in range(12):
+            want[:, 0, i, j] = x[:, 0, max(i - 3, 0):i + 4, max(j - 3, 0):j + 4].mean(axis=(1, 2))
+    assert want[0, 0, 0, 0] == pytest.approx(x[0, 0, :4, :4].mean())
+    assert want[0, 0, 5, 0] == pytest.approx(x[0, 0, 2:9, :4].mean())
+    for t in (torch.from_numpy(x.astype(np.float32)), torch.from_numpy(x)):
+        got = box_mean(t, 7).double().numpy()
+        assert np.allclose(got, want, atol=1e-6), t.dtype
+
+
 def test_zncc_is_one_under_gain_and_offset_minus_one_under_negation_and_matches_numpy():
     rng = np.random.default_rng(1)
     ref = torch.from_numpy(rng.uniform(0, 1, (1, 1, 20, 24)).astype(np.float32))

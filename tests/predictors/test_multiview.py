@@ -20,7 +20,7 @@ from frontend_eval.errors import ConfigError, DataError
 from frontend_eval.frontend.keyframe_prior import keyframe_prior
 from frontend_eval.frontend.keyframes import check_prediction, keyframe_depth_prior
 from frontend_eval.frontend.settings import SETTINGS
-from frontend_eval.mvs.pseudo_labels import FrameLabel
+from frontend_eval.mvs.pseudo_labels import FrameLabel, label_frame, past_window
 from frontend_eval.predictors import (
     ConstantDepthPredictor,
     FilesPredictor,
@@ -64,7 +64,7 @@ def test_combine_puts_the_scaled_sweep_in_where_it_measured():
 
 def test_bad_multiview_options_are_refused_by_name():
     for field, value in (("radius", 0), ("sigma_measured", 0.0), ("sigma_filled", -1.0),
-                         ("filled_inlier_scale", 1.5), ("min_confident", 1.0)):
+                         ("filled_inlier_scale", 1.5), ("min_confident", 1.0), ("window", "future")):
         with pytest.raises(ValueError, match=field):
             MultiViewParams(**{field: value})
 
@@ -97,6 +97,34 @@ def test_the_sweep_turns_a_constant_prior_into_the_streets_depth(street):
     one = mv.predict_frame(street, 2)
     assert np.array_equal(one.inv_depth, pred.inv_depth[0].numpy())
     assert np.array_equal(one.sigma_ratio, pred.sigma_ratio[0].numpy())
+
+
+def test_the_past_window_holds_only_frames_an_online_front_end_has_seen():
+    """'past' with radius 2: the keyframe and the 4 frames before it (fewer at the sequence start); 'centred': 2 a
+    side, shifted inside the sequence at its ends."""
+    assert past_window(10, 2) == [6, 7, 8, 9, 10]
+    assert past_window(1, 2) == [0, 1]
+    past = MultiViewPredictor(ConstantDepthPredictor(10.0), MultiViewParams(window="past"))
+    centred = MultiViewPredictor(ConstantDepthPredictor(10.0))
+    assert past.frames(2, 5) == [0, 1, 2] and centred.frames(2, 5) == [0, 1, 2, 3, 4]
+    assert past.frames(4, 5) == [0, 1, 2, 3, 4] == centred.frames(4, 5)
+    with pytest.raises(ValueError, match="not in its window"):
+        label_frame(3, None, {}, {}, None, MultiViewParams().labels(), [0, 1, 2])
+
+
+def test_the_past_window_measures_the_last_frame_and_falls_back_where_nothing_came_before(street):
+    """Frame 4 of the rendered street from frames 0-3 alone (ORB poses): the measured pixels' median-scaled depth is
+    within 5 % (median) of the renderer's. Frame 1 has one frame before it: the constant prior, wide everywhere,
+    and a warning that names the frame and why."""
+    mv = MultiViewPredictor(ConstantDepthPredictor(10.0), MultiViewParams(window="past"))
+    pred = mv.predict_frame(street, 4)
+    depth = street[4].depth
+    measured = (pred.sigma_ratio == np.float32(0.03)) & (depth > 0)
+    assert measured.mean() > 0.1
+    assert np.median(_median_scaled_error(pred.inv_depth[measured], depth[measured])) < 0.05
+    with pytest.warns(UserWarning, match=r"frame 1 of .*window has 2 frames"):
+        early = mv.predict_frame(street, 1)
+    assert np.allclose(early.inv_depth, 0.1) and np.allclose(early.sigma_ratio, 0.2)
 
 
 def test_the_spec_the_config_and_the_fingerprint(street):
