@@ -23,7 +23,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
-from experiments import md  # noqa: E402
+from experiments import md, publish  # noqa: E402
 from pseudo_label_quality import relative_error  # noqa: E402
 from real import SELFSUP, SHIPPED_GC, SHIPPED_SC, SHIPPED_WARMUP, arguments, folders, slug, stages  # noqa: E402
 
@@ -96,8 +96,7 @@ def main() -> None:
               "median_depth_error_stretched: the error once each frame's log d is stretched about its median by "
               "1 / its slope (an oracle). "
               "mask_mean: the network's mean inlier probability.", "", md(t), ""]
-    (out / "depth_shape.md").write_text("\n".join(report))
-    print("\n".join(report))
+    publish(out / "depth_shape.md", report)
 
 
 if __name__ == "__main__":

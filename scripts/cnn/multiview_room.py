@@ -23,7 +23,7 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
-from experiments import md, run, snippets, summary  # noqa: E402
+from experiments import md, publish, run, snippets, summary  # noqa: E402
 
 ROOMS = {"room_s4": ["--seed", "4"], "room_s5_rotation6": ["--seed", "5", "--rotation", "6"]}
 PRIORS = ("constant:2", "multiview:constant:2", "simulated")
@@ -96,8 +96,7 @@ def main() -> None:
             "sweep_depth_error: median |d / d_true - 1| on the measured pixels (d median-scaled); planes_spanned: "
             "the 2nd-98th percentile range of their inverse depth, in plane spacings (of 128 planes).", "",
             md(quality), ""]
-    (out / "multiview_room.md").write_text("\n".join(text))
-    print("\n".join(text))
+    publish(out / "multiview_room.md", text)
 
 
 if __name__ == "__main__":

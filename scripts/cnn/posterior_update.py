@@ -26,7 +26,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
-from experiments import md  # noqa: E402
+from experiments import md, publish  # noqa: E402
 from pseudo_label_quality import relative_error  # noqa: E402
 from real import HELD_OUT_START, arguments, folders  # noqa: E402
 
@@ -180,8 +180,7 @@ def main() -> None:
             f"## The multiview prior's window (frames {', '.join(map(str, starts[::6]))})", "",
             "measured: the pixels the sweep measured (and the MVS prior is confident on); whole: every MVS-confident "
             "pixel.", "", md(windows), ""]
-    (out / "posterior_update.md").write_text("\n".join(text))
-    print("\n".join(text))
+    publish(out / "posterior_update.md", text)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ import yaml  # noqa: E402
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
-from experiments import md, run, snippets  # noqa: E402
+from experiments import md, publish, run, snippets  # noqa: E402
 from real import HELD_OUT_START, SETTINGS, arguments, folders, references, slug  # noqa: E402
 
 ALPHAS = (0.25, 0.5, 0.75)
@@ -182,8 +182,7 @@ def main() -> None:
               "true poses) and the shipped network (alpha 1); depth error: median |d / d_MVS - 1| on the MVS "
               "prior's confident pixels, median-scaled per frame.", "", md(curve), "",
               "Every run (Zhou ATE, m):", "", md(t), ""]
-    (out / "prior_quality.md").write_text("\n".join(report))
-    print("\n".join(report))
+    publish(out / "prior_quality.md", report)
 
 
 if __name__ == "__main__":

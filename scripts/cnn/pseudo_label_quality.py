@@ -23,7 +23,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
-from experiments import md  # noqa: E402
+from experiments import md, publish  # noqa: E402
 from real import arguments, folders  # noqa: E402
 
 FRAMES = range(2, 100, 6)  # 17 frames of 07's training part
@@ -132,8 +132,7 @@ def main() -> None:
               "## The shipped network against labels", "",
               md(pd.DataFrame([{"labels": k, **v} for k, v in errs.items()])),
               ""]
-    (out / "pseudo_labels.md").write_text("\n".join(report))
-    print("\n".join(report))
+    publish(out / "pseudo_labels.md", report)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ import yaml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
-from experiments import md, run, snippets, summary  # noqa: E402
+from experiments import md, publish, run, snippets, summary  # noqa: E402
 
 from frontend_eval.models.registry import DEFAULT_KITTI, SHIPPED  # noqa: E402
 
@@ -346,8 +346,7 @@ def main() -> None:
         if (d.prior == shipped).any():
             figure_along(d, seq, shipped, out / f"ate_along_{seq}.png")
     report += ["## Training wall time (2-core CPU)", "", md(pd.DataFrame(walls).drop(columns="checkpoint")), ""]
-    (out / "summary.md").write_text("\n".join(report))
-    print("\n".join(report))
+    publish(out / "summary.md", report)
 
 
 if __name__ == "__main__":

@@ -134,6 +134,13 @@ def figure_along(d: pd.DataFrame, title: str, path: Path) -> None:
     plt.close(fig)
 
 
+def publish(path: Path, lines: list[str]) -> None:
+    """Write a report's markdown lines to ``path`` and print them."""
+    text = "\n".join(lines)
+    path.write_text(text)
+    print(text)
+
+
 def md(df: pd.DataFrame) -> str:
     """A table as markdown, numbers to 4 significant digits."""
     def cell(v):
