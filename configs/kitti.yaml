@@ -98,13 +98,24 @@ predictor:  # Error levels of the predictors that have any, and the network and 
     semantic_width: 1024  # ESPNet's input width (its logits are resized back, bilinear), px, multiple of 8
     movable_inlier_prob: null  # q: inlier probability of a movable-class pixel, w' = w (1 - P_movable (1 - q)), prob. (None: off, the mask alone; needs a semantic network)
     movable_classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]  # Cityscapes classes whose probabilities sum to P_movable, names
-  multiview:  # Options of the multiview predictor (the sweep's own knobs: ``PlaneSweepParams``' defaults).
+  multiview:  # Options of the multiview predictor; ``sweep``: the plane sweep's (defaults set for KITTI streets).
     radius: 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
     window: centred  # 'centred': radius frames each side; 'past': the 2 radius frames before the keyframe
     sigma_measured: 0.03  # sigma0 / mu0 of a pixel the sweep measured (its median error on KITTI 07: 2-3 %), -
     sigma_filled: 0.2  # sigma0 / mu0 of the others, the inner prediction's (the shipped network on an unseen street: 0.20-0.23), -
     filled_inlier_scale: 0.5  # the inner mask is multiplied by this where the sweep measured nothing, -
     min_confident: 0.05  # a frame with a smaller share of measured pixels falls back to the inner prediction alone, fraction
+    sweep:  # The plane sweep's knobs (defaults: a KITTI street at 128x416, poses normalised to one frame step).
+      planes: 128  # fronto-parallel planes, uniform in inverse depth over [min_inv_depth, max_inv_depth], count
+      min_inv_depth: 0.002  # the farthest plane, in the poses' unit (1/step: 500 steps away)
+      max_inv_depth: 0.5  # the nearest plane (2 steps away), 1/step
+      window: 7  # ZNCC window side, px
+      min_zncc: 0.6  # a confident pixel's mean ZNCC over the neighbours at its plane, -
+      min_uniqueness: 0.05  # its margin over the best ZNCC more than 3 planes away (repetitive texture), -
+      min_texture: 0.01  # the reference window's intensity standard deviation (images in [0, 1]), -
+      consistency_planes: 2.0  # most planes between the two neighbour halves' choices, planes
+      min_sweep_px: 4.0  # least distance a pixel moves in some neighbour over the whole plane range, px
+      plane_chunk: 16  # planes warped at once (memory: chunk x neighbours x H x W floats), count
 evaluation:  # The snippet protocol.
   snippet_length: 5  # frames per snippet (KITTI odometry: 5, SfMLearner; ScanNet: 30), frames
   snippet_stride: null  # frames between snippet starts (None: 1 for L <= 5, else L, non-overlapping)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ..configio import from_dict
 from ..datasets.base import Sequence
 from ..errors import ConfigError
 from ..validation import Choice
@@ -121,7 +122,7 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
                               "inner)")
         mv = opts.get("multiview") or MultiViewParams()
         if isinstance(mv, dict):
-            mv = MultiViewParams(**mv)
+            mv = from_dict(MultiViewParams, mv, source="multiview predictor options", prefix="multiview.")
         predictor = MultiViewPredictor(make_predictor(inner_spec, None, params=opts.get("inner")), mv)
     else:  # NetworkPredictor rejects an empty path itself
         predictor = _network(arg.strip(), NetworkPredictorParams.from_any(params))

@@ -19,11 +19,12 @@ frame falls back to the inner prediction with ``sigma_filled`` everywhere (a war
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..datasets.base import Sequence, load_gray, scale_intrinsics
+from ..mvs.plane_sweep import PlaneSweepParams
 from ..mvs.pseudo_labels import FrameLabel, PseudoLabelParams, label_frame, orb_resolution, past_window, window
 from ..validation import check_rules
 from .base import FramePrediction, Prediction, Predictor, stack_predictions
@@ -45,7 +46,7 @@ _MESSAGE = "predictor.multiview: {name} must be {rule} (got {value!r})"
 
 @dataclass(frozen=True)
 class MultiViewParams:
-    """Options of the multiview predictor (the sweep's own knobs: ``PlaneSweepParams``' defaults)."""
+    """Options of the multiview predictor; ``sweep``: the plane sweep's (defaults set for KITTI streets)."""
 
     radius: int = 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
     window: str = "centred"  # 'centred': radius frames each side; 'past': the 2 radius frames before the keyframe
@@ -55,13 +56,14 @@ class MultiViewParams:
     filled_inlier_scale: float = 0.5  # the inner mask is multiplied by this where the sweep measured nothing, -
     min_confident: float = 0.05  # a frame with a smaller share of measured pixels falls back to the inner prediction
     # alone, fraction
+    sweep: PlaneSweepParams = field(default_factory=PlaneSweepParams)
 
     def __post_init__(self):
         check_rules(self, _RULES, _MESSAGE)
 
     def labels(self) -> PseudoLabelParams:
         """The pseudo-label parameters of the sweep (ORB poses)."""
-        return PseudoLabelParams(radius=self.radius, poses="orb", min_confident=self.min_confident)
+        return PseudoLabelParams(radius=self.radius, poses="orb", min_confident=self.min_confident, sweep=self.sweep)
 
 
 def combine(inner: FramePrediction, label: FrameLabel, params: MultiViewParams) -> FramePrediction:

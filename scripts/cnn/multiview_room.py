@@ -1,9 +1,10 @@
 """Does ``multiview:PREDICTOR`` help in a room? Synthetic rooms (``frontend-eval synth --scene room``, ScanNet layout,
 30-frame snippets, sim(3)-aligned ATE): the front-end with a constant 2 m prior, with the same prior completed by the
-keyframes' plane sweep (``multiview:constant:2``), and with the simulated CNN-grade predictor (a reference), full and
-O.M.+D.W.; and the sweep itself on every 20th frame: its median depth error against the rendered depth on the
-pixels it measured, their share, and how many of its planes the measured inverse depths span (2nd-98th
-percentile). Writes results/cnn/multiview_room.{md,csv}.
+keyframes' plane sweep (``multiview:constant:2``; once more with the planes' range narrowed to 0.002-0.1 per frame
+step, ``predictor.multiview.sweep.max_inv_depth``, which a probe on room_s4 had tried), and with the simulated
+CNN-grade predictor (a reference), full and O.M.+D.W.; and the sweep itself on every 20th frame: its median depth
+error against the rendered depth on the pixels it measured, their share, and how many of its planes the measured
+inverse depths span (2nd-98th percentile). Writes results/cnn/multiview_room.{md,csv}.
 
     python scripts/cnn/multiview_room.py [--work ~/.cache/frontend-eval/multiview-room] [--out results/cnn]
 
@@ -26,8 +27,24 @@ sys.path.insert(0, str(ROOT / "scripts" / "real"))
 from experiments import md, publish, run, snippets, summary  # noqa: E402
 
 ROOMS = {"room_s4": ["--seed", "4"], "room_s5_rotation6": ["--seed", "5", "--rotation", "6"]}
-PRIORS = ("constant:2", "multiview:constant:2", "simulated")
+#: (label, predictor spec, predictor.multiview.sweep overrides or None)
+PRIORS = [("constant:2", "constant:2", None), ("multiview:constant:2", "multiview:constant:2", None),
+          ("multiview:constant:2, planes 0.002-0.1", "multiview:constant:2", {"max_inv_depth": 0.1}),
+          ("simulated", "simulated", None)]
 FRAMES = 240
+
+
+def sweep_config(work: Path, sweep: dict) -> Path:
+    """The scannet preset with ``predictor.multiview.sweep`` overridden."""
+    import yaml
+
+    from frontend_eval.config import preset_yaml
+
+    data = yaml.safe_load(preset_yaml("scannet"))
+    data["predictor"]["multiview"]["sweep"].update(sweep)
+    path = work / ("sweep_" + "_".join(f"{k}{v}" for k, v in sweep.items()) + ".yaml")
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def sweep_quality(data: Path, room: str) -> dict:
@@ -79,9 +96,11 @@ def main() -> None:
         if not (data / room).is_dir():
             subprocess.run(["frontend-eval", "synth", "--scene", "room", "--frames", str(FRAMES), *opts, "--name",
                             room, str(data)], check=True, stdout=subprocess.DEVNULL)
-        for prior in PRIORS:
-            folder = run(work / f"run_{room}_{prior.replace(':', '_')}", data, prior, "frontend", "full,om_dw")
-            d = snippets(folder, prior=prior)
+        for label, spec, sweep in PRIORS:
+            config = None if sweep is None else sweep_config(work, sweep)
+            name = label.replace(":", "_").replace(", ", "_").replace(" ", "_")
+            folder = run(work / f"run_{room}_{name}", data, spec, "frontend", "full,om_dw", config)
+            d = snippets(folder, prior=label)
             d["room"] = room
             parts.append(d)
     quality = pd.DataFrame([sweep_quality(work / room, room) for room in ROOMS])

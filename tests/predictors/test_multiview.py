@@ -135,6 +135,13 @@ def test_the_spec_the_config_and_the_fingerprint(street):
     assert params["inner"] == dataclasses.replace(cfg.predictor.network, device="cpu")
     p = make_predictor("multiview:constant:7", params={"multiview": {"radius": 1}})
     assert isinstance(p, MultiViewPredictor) and p.params.radius == 1 and p.inner.depth_m == 7.0
+    # the sweep's own knobs, nested: they reach the sweep; a wrong or out-of-range one is named
+    p = make_predictor("multiview:constant:7", params={"multiview": {"sweep": {"planes": 64, "max_inv_depth": 0.1}}})
+    assert p.params.labels().sweep.planes == 64 and p.params.labels().sweep.max_inv_depth == 0.1
+    with pytest.raises(ConfigError, match=r"multiview\.sweep\.plane'"):
+        make_predictor("multiview:constant:7", params={"multiview": {"sweep": {"plane": 64}}})
+    with pytest.raises(ConfigError, match="planes must be >= 8"):
+        make_predictor("multiview:constant:7", params={"multiview": {"sweep": {"planes": 4}}})
     for bad, match in (("multiview:", "needs the predictor"), ("multiview:multiview:constant:1", "cannot be multiview"),
                        ("multiview:lidar", "unknown predictor")):
         with pytest.raises(ConfigError, match=match):
