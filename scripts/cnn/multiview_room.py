@@ -24,7 +24,9 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
-from experiments import md, publish, run, snippets, summary  # noqa: E402
+sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
+from experiments import md, preset_with, publish, run, snippets, summary  # noqa: E402
+from pseudo_label_quality import relative_error  # noqa: E402
 
 ROOMS = {"room_s4": ["--seed", "4"], "room_s5_rotation6": ["--seed", "5", "--rotation", "6"]}
 #: (label, predictor spec, predictor.multiview.sweep overrides or None)
@@ -36,15 +38,8 @@ FRAMES = 240
 
 def sweep_config(work: Path, sweep: dict) -> Path:
     """The scannet preset with ``predictor.multiview.sweep`` overridden."""
-    import yaml
-
-    from frontend_eval.config import preset_yaml
-
-    data = yaml.safe_load(preset_yaml("scannet"))
-    data["predictor"]["multiview"]["sweep"].update(sweep)
-    path = work / ("sweep_" + "_".join(f"{k}{v}" for k, v in sweep.items()) + ".yaml")
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    name = "sweep_" + "_".join(f"{k}{v}" for k, v in sweep.items()) + ".yaml"
+    return preset_with("scannet", {"predictor": {"multiview": {"sweep": sweep}}}, work / name)
 
 
 def sweep_quality(data: Path, room: str) -> dict:
@@ -73,9 +68,7 @@ def sweep_quality(data: Path, room: str) -> dict:
                 continue
             depth = seq[i].depth
             m = label.confident & (depth > 0)
-            d = 1.0 / label.inv_depth[m]
-            d = d * np.median(depth[m] / d)
-            errors.append(float(np.median(np.abs(d / depth[m] - 1))))
+            errors.append(float(np.median(relative_error(label.inv_depth, 1.0 / np.where(m, depth, 1.0), m))))
             shares.append(float(m.mean()))
             lo, hi = np.percentile(label.inv_depth[m], [2, 98])
             spans.append(float((hi - lo) / spacing))

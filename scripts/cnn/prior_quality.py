@@ -23,12 +23,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-import yaml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
-from experiments import md, publish, run, snippets  # noqa: E402
+from experiments import md, publish, run, snippets, write_config  # noqa: E402
 from real import HELD_OUT_START, SETTINGS, arguments, folders, references, slug  # noqa: E402
 
 ALPHAS = (0.25, 0.5, 0.75)
@@ -82,48 +81,9 @@ def held_out(folder: Path, label: str) -> pd.DataFrame:
     return d[d.start >= HELD_OUT_START]
 
 
-def _find(d: dict, key: str):
-    """The value of the one ``key`` anywhere in the nested config ``d``."""
-    hits = []
-
-    def walk(x):
-        if isinstance(x, dict):
-            for k, v in x.items():
-                if k == key:
-                    hits.append((x, v))
-                walk(v)
-
-    walk(d)
-    if len(hits) != 1:
-        raise KeyError(f"{key!r} occurs {len(hits)} times in the kitti preset")
-    return hits[0][1]
-
-
-def _set(d: dict, key: str, value) -> None:
-    """Set the one ``key`` anywhere in the nested config ``d``."""
-    if key in d:
-        d[key] = value
-        return
-    for v in d.values():
-        if isinstance(v, dict):
-            try:
-                _find(v, key)
-            except KeyError:
-                continue
-            _set(v, key, value)
-            return
-    raise KeyError(key)
-
-
 def sigma_config(work: Path, sigma: float, samples: int) -> Path:
-    from frontend_eval.config import preset_yaml
-
-    data = yaml.safe_load(preset_yaml("kitti"))
-    _set(data, "sigma0_ratio", sigma)
-    _set(data, "depth_search", {**_find(data, "depth_search"), "n_samples": samples})
-    path = work / f"kitti_sigma{sigma}_n{samples}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    return write_config("kitti", {"keyframe": {"sigma0_ratio": sigma}, "depth_search": {"n_samples": samples}},
+                        work / f"kitti_sigma{sigma}_n{samples}.yaml")
 
 
 def table(d: pd.DataFrame) -> pd.DataFrame:

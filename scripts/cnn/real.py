@@ -36,7 +36,7 @@ import yaml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
-from experiments import md, publish, run, snippets, summary  # noqa: E402
+from experiments import md, preset_with, publish, run, snippets, summary  # noqa: E402
 
 from frontend_eval.models.registry import DEFAULT_KITTI, SHIPPED  # noqa: E402
 
@@ -173,24 +173,13 @@ def derived_config(work: Path, base: Path, name: str, **training) -> Path:
 
 def multiview_past_config(work: Path) -> Path:
     """The kitti preset with the multiview predictor's window on the keyframe's past (``window: past``)."""
-    from frontend_eval.config import preset_yaml
-
-    data = yaml.safe_load(preset_yaml("kitti"))
-    data["predictor"]["multiview"]["window"] = "past"
-    path = work / "multiview_past.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    return preset_with("kitti", {"predictor": {"multiview": {"window": "past"}}}, work / "multiview_past.yaml")
 
 
 def espnet_config(work: Path, q: float) -> Path:
     """The kitti preset with the shipped ESPNet as the semantic network and its movable-class prior at q."""
-    from frontend_eval.config import preset_yaml
-
-    data = yaml.safe_load(preset_yaml("kitti"))
-    data["predictor"]["network"].update(semantic="espnet-cityscapes", movable_inlier_prob=q)
-    path = work / f"espnet_q{q}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    return preset_with("kitti", {"predictor": {"network": {"semantic": "espnet-cityscapes", "movable_inlier_prob": q}}},
+                       work / f"espnet_q{q}.yaml")
 
 
 def evaluate(predictor: str, label: str, shared: Path, work: Path, settings=SETTINGS,

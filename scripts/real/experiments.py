@@ -64,12 +64,16 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def write_config(preset: str, frontend_overrides: dict, path: Path) -> Path:
-    """The preset with these front-end fields replaced, as a YAML config file."""
-    data = yaml.safe_load(preset_yaml(preset))
-    data["frontend"] = _merge(data["frontend"], frontend_overrides)
+def preset_with(preset: str, overrides: dict, path: Path) -> Path:
+    """The preset with these (nested) fields replaced, as a YAML config file."""
+    data = _merge(yaml.safe_load(preset_yaml(preset)), overrides)
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def write_config(preset: str, frontend_overrides: dict, path: Path) -> Path:
+    """The preset with these front-end fields replaced, as a YAML config file."""
+    return preset_with(preset, {"frontend": frontend_overrides}, path)
 
 
 def run(out: Path, data: Path, predictor: str, methods: str, settings: str, config: Path | None = None) -> Path:
