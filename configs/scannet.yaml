@@ -52,6 +52,7 @@ frontend:  # Everything Algorithm 1 needs besides the setting and the predictor.
     inv_depth_range: 4.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: 1.0e-12  # floor of the posterior variance, (1/m)^2
     failed_match_penalty: true  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -
+    parts: both  # 'both': mu, sigma and alpha, beta (the paper); 'inlier_ratio': alpha, beta only (a prior more accurate than the search's measurements keeps its depth: results/cnn/real/posterior_update.md); 'inverse_depth': mu, sigma only, -
   semantics:  # Keyframe propagation of class probabilities (paper §IV-E, SemanticFusion).
     min_inlier_prob: 0.5  # only last-keyframe pixels with alpha/(alpha+beta) at least this are propagated, prob.
   invalid_prediction: error  # NaN/inf/<=0 inverse depth or mask outside [0,1]: 'error' or 'mask' (counted), -

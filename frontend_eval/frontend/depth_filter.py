@@ -33,7 +33,7 @@ from frontend_eval import geometry, native
 from frontend_eval.frontend.backend import Backend, select_backend
 from frontend_eval.frontend.keyframe_prior import DepthState
 
-__all__ = ["search_range", "tau2_one_pixel", "update_posterior", "vogiatzis_update"]
+__all__ = ["search_range", "tau2_one_pixel", "update_posterior", "updated_parts", "vogiatzis_update"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -134,6 +134,18 @@ def update_posterior(
         failed = ~has if failed_match is None else (failed_match.bool() & ~has)
         out = DepthState(out.mu, out.sigma2, out.alpha, out.beta + failed.to(out.beta.dtype))
     return out
+
+
+def updated_parts(before: DepthState, after: DepthState, parts: str) -> DepthState:
+    """The posterior of eq. (7) with only some factors updated: 'both' -> after; 'inlier_ratio' -> after's Beta (α, β)
+    with before's Gaussian (μ, σ²); 'inverse_depth' -> after's Gaussian with before's Beta."""
+    if parts == "both":
+        return after
+    if parts == "inlier_ratio":
+        return DepthState(before.mu, before.sigma2, after.alpha, after.beta)
+    if parts == "inverse_depth":
+        return DepthState(after.mu, after.sigma2, before.alpha, before.beta)
+    raise ValueError(f"updated_parts: parts must be 'both', 'inlier_ratio' or 'inverse_depth', got {parts!r}")
 
 
 def search_range(mu: Tensor, sigma: Tensor, min_inv_depth: float, n_sigma: float = 2.0):

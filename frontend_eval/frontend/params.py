@@ -10,7 +10,7 @@ from ..predictors.base import InvalidPrediction
 from ..validation import Choice, check_number
 
 __all__ = ["DepthSearchParams", "FrontendParams", "KeyframeParams", "Normalisation", "PatchDepth", "PosteriorParams",
-           "SemanticParams", "Solver", "TrackingParams", "check_iterations"]
+           "PosteriorParts", "SemanticParams", "Solver", "TrackingParams", "check_iterations"]
 
 
 class Solver(Choice):
@@ -35,6 +35,15 @@ class PatchDepth(Choice):
 
     PER_PIXEL = "per_pixel"
     CENTRE = "centre"
+
+
+class PosteriorParts(Choice):
+    """What the posterior update changes: the whole state (the paper), only the inlier ratio's Beta (μ, σ stay the
+    prior's), or only the inverse depth's Gaussian (α, β stay the prior's)."""
+
+    BOTH = "both"
+    INLIER_RATIO = "inlier_ratio"
+    INVERSE_DEPTH = "inverse_depth"
 
 
 @dataclass(frozen=True)
@@ -171,6 +180,9 @@ class PosteriorParams:
     inv_depth_range: float = 2.0  # width of the uniform outlier distribution [d_min, d_max] in inverse depth, 1/m
     min_sigma2: float = 1e-12  # floor of the posterior variance, (1/m)^2
     failed_match_penalty: bool = True  # a textured pixel that matches nowhere in mu +- 2 sigma adds 1 to beta (SVO), -
+    parts: PosteriorParts = PosteriorParts.BOTH  # 'both': mu, sigma and alpha, beta (the paper); 'inlier_ratio':
+    #                         alpha, beta only (a prior more accurate than the search's measurements keeps its depth:
+    #                         results/cnn/real/posterior_update.md); 'inverse_depth': mu, sigma only, -
 
     def __post_init__(self):
         """ValueError naming the field when a value is outside its range."""
@@ -178,6 +190,7 @@ class PosteriorParams:
         check_number("min_sigma2", self.min_sigma2, gt=0)
         if not isinstance(self.failed_match_penalty, bool):
             raise ValueError(f"failed_match_penalty must be true or false, got {self.failed_match_penalty!r}")
+        object.__setattr__(self, "parts", PosteriorParts.parse(self.parts, "parts"))
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from ..datasets.base import Sequence
 from ..predictors.base import Predictor
 from .backend import Backend, select_backend
 from .batch_state import BatchState, FrameReader
-from .depth_filter import update_posterior
+from .depth_filter import update_posterior, updated_parts
 from .depth_search import DepthSearchResult, discrete_depth_search
 from .keyframes import close_keyframes, insert_keyframes, keyframe_depth_prior, keyframe_due, predict_keyframes
 from .params import DepthSearchParams, FrontendParams, PosteriorParams
@@ -239,13 +239,14 @@ def search_keyframe_depth(st: BatchState, I_f: Tensor, tracked: TrackedFrame, pa
 def update_keyframe_depth(st: BatchState, search: DepthSearchResult, tracked: TrackedFrame, params: PosteriorParams,
                           backend: Backend) -> None:
     """Algorithm 1, "update α, β, μ and σ for each pixel in the keyframe": the Gaussian x Beta posterior update
-    (§IV-D, Vogiatzis & Hernández 2011) of st.depth with the search's measurements, SVO's penalty on failed matches;
-    a frame whose tracking failed measures nothing."""
+    (§IV-D, Vogiatzis & Hernández 2011) of st.depth with the search's measurements, SVO's penalty on failed matches,
+    of the factors params.parts names; a frame whose tracking failed measures nothing."""
     okd = tracked.ok.to(st.I_kf.device)[:, None, None]
-    st.depth = update_posterior(st.depth, search.measurement, search.tau2, search.has_measurement & okd,
-                                params.inv_depth_range, failed_match=search.failed_match & okd,
-                                svo_failed_match_penalty=params.failed_match_penalty, min_sigma2=params.min_sigma2,
-                                backend=backend)
+    after = update_posterior(st.depth, search.measurement, search.tau2, search.has_measurement & okd,
+                             params.inv_depth_range, failed_match=search.failed_match & okd,
+                             svo_failed_match_penalty=params.failed_match_penalty, min_sigma2=params.min_sigma2,
+                             backend=backend)
+    st.depth = updated_parts(st.depth, after, params.parts.value)
 
 
 class StageClock:

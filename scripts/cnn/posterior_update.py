@@ -2,16 +2,20 @@
 prior? On KITTI 07's 56 held-out snippets (starts 100-155), for the shipped network, the multiview prior and the
 shared MVS prior (made with the true poses; a reference): the keyframe's median depth error against the MVS prior
 before the update (the prior) and after the snippet's four updates (the posterior), and full against O.M.+D.W.
-paired snippet by snippet. Then, for the multiview prior, the same pairing under the update's knobs; and the
-multiview prior's own depth error with its window centred on the keyframe and on the 4 frames before it
-(``predictor.multiview.window``), on every 6th held-out frame. Writes results/cnn/real/posterior_update.{md,csv}.
+paired snippet by snippet. Then, for each prior, the update of one factor only (``frontend.posterior.parts``: the
+inlier ratio's Beta, or the inverse depth's Gaussian), and the depth the snippet's four updates give with the true
+relative poses (scaled to the tracker's) in place of the tracked ones: whether tracking errors spoil the measurements.
+For the multiview prior, the same pairing under the update's knobs; and its own depth error with its window centred
+on the keyframe and on the 4 frames before it (``predictor.multiview.window``), on every 6th held-out frame. Writes
+results/cnn/real/posterior_update.{md,csv}.
 
     python scripts/cnn/posterior_update.py [--shared ../shared] [--out results/cnn/real]
 
 The depth error is per keyframe the median of |d / d_mvs - 1| over the MVS prior's confident pixels, d median-scaled
 (the MVS prior's own row measures how far the update moves a prior that is the reference itself). Every number comes
 from the library's run_snippets and zhou_ate, the code `frontend-eval run` uses (its full / O.M.+D.W. means on these
-snippets are those of scripts/cnn/real.py). Run alone on the machine: about 3 min on 2 cores.
+snippets are those of scripts/cnn/real.py); the true-pose check runs the same search and update functions on the
+snippets' keyframes. Run alone on the machine: about 4 min on 2 cores.
 """
 
 from __future__ import annotations
@@ -79,6 +83,45 @@ def paired(full: np.ndarray, om_dw: np.ndarray) -> dict:
     return {"full_mean": full.mean(), "full_median": float(np.median(full)), "om_dw_mean": om_dw.mean(),
             "full_minus_om_dw": d.mean(), "standard_error": d.std(ddof=1) / np.sqrt(len(d)),
             "full_lower_in": f"{int((d < 0).sum())}/{len(d)}"}
+
+
+def true_pose_depth(seq, frames: dict, tracked: list, refs: dict, fe) -> dict:
+    """The keyframe's depth error after the snippet's four updates (discrete_depth_search, update_posterior with
+    the config's options, settings full) measured with the tracked relative poses and with the true ones, the true
+    translations scaled to the tracked snippet's (least squares): {'tracked': median, 'true': median}."""
+    import torch
+
+    from frontend_eval.frontend.depth_filter import update_posterior
+    from frontend_eval.frontend.depth_search import discrete_depth_search
+    from frontend_eval.frontend.keyframes import keyframe_depth_prior, predict_keyframes
+    from frontend_eval.frontend.settings import SETTINGS
+
+    starts = [r.start for r in tracked]
+    pred, _ = predict_keyframes(Cached("cached", frames), [seq] * len(starts), starts)
+    K = torch.tensor(seq.K, dtype=torch.float32).expand(len(starts), 3, 3)
+    I_kf = torch.stack([torch.from_numpy(seq.gray(s)) for s in starts])
+    poses = {"tracked": np.stack([r.T_c0_c for r in tracked])}
+    true = np.stack([np.linalg.inv(seq.poses[r.indices[0]]) @ seq.poses[r.indices] for r in tracked])
+    scale = (true[:, :, :3, 3] * poses["tracked"][:, :, :3, 3]).sum((1, 2)) / (true[:, :, :3, 3] ** 2).sum((1, 2))
+    true[:, :, :3, 3] *= scale[:, None, None]
+    poses["true"] = true
+    ds, post = fe.depth_search, fe.posterior
+    out = {}
+    for name, T_c0_c in poses.items():
+        st = keyframe_depth_prior(pred, SETTINGS["full"], fe.keyframe, "cpu")
+        for j in range(1, LENGTH):
+            T = torch.from_numpy(np.linalg.inv(T_c0_c[:, j]) @ T_c0_c[:, 0]).float()
+            I_f = torch.stack([torch.from_numpy(seq.gray(s + j)) for s in starts])
+            found = discrete_depth_search(I_kf, I_f, st.mu, st.sigma, T, K, n_samples=ds.n_samples,
+                                          min_inv_depth=ds.min_inv_depth, ncc_threshold=ds.ncc_threshold,
+                                          min_patch_std=ds.min_patch_std, patch_depth=ds.patch_depth,
+                                          tau_lambda_px=ds.tau_lambda_px, n_sigma=ds.n_sigma)
+            st = update_posterior(st, found.measurement, found.tau2, found.has_measurement, post.inv_depth_range,
+                                  failed_match=found.failed_match, svo_failed_match_penalty=post.failed_match_penalty,
+                                  min_sigma2=post.min_sigma2)
+        out[name] = float(np.median([np.median(relative_error(st.mu[b].numpy(), *refs[s]))
+                                     for b, s in enumerate(starts)]))
+    return out
 
 
 def widened(frames: dict, measured: float, widths: tuple) -> dict:
@@ -151,6 +194,15 @@ def main() -> None:
                      "prior_depth_error": float(np.median(before)), "posterior_depth_error": float(np.median(after)),
                      **paired(zhou(seq, full), zhou(seq, om_dw))})
         print(rows[-1], flush=True)
+        poses = true_pose_depth(seq, priors[label], full, refs, cfg.frontend)
+        for parts in ("inlier_ratio", "inverse_depth"):
+            fe = dataclasses.replace(cfg.frontend, posterior=dataclasses.replace(cfg.frontend.posterior, parts=parts))
+            one = run_snippets(seq, windows, cached, SETTINGS["full"], fe)
+            rows.append({"part": "factors", "prior": label, "knob": parts, **paired(zhou(seq, one), zhou(seq, om_dw))})
+            print(rows[-1], flush=True)
+        rows.append({"part": "poses", "prior": label, "prior_depth_error": float(np.median(before)),
+                     "tracked_pose_depth_error": poses["tracked"], "true_pose_depth_error": poses["true"]})
+        print(rows[-1], flush=True)
     mv_label = "multiview:network:kitti-small"
     mv_params = cfg.predictor.multiview
     om_dw = zhou(seq, run_snippets(seq, windows, Cached(mv_label, priors[mv_label]), SETTINGS["om_dw"], cfg.frontend))
@@ -170,12 +222,24 @@ def main() -> None:
     windows = d[d.part == "window"][["prior", "measured_depth_error", "prior_depth_error", "measured_share"]]
     knobs = d[d.part == "knobs"][["knob", "full_mean", "full_median", "full_minus_om_dw", "standard_error",
                                   "full_lower_in"]]
+    factors = d[d.part == "factors"][["prior", "knob", "full_mean", "full_minus_om_dw", "standard_error",
+                                      "full_lower_in"]].rename(columns={"knob": "parts", "full_mean": "mean"})
+    factors = factors.rename(columns={"full_minus_om_dw": "minus_om_dw", "full_lower_in": "lower_in"})
+    poses = d[d.part == "poses"][["prior", "prior_depth_error", "tracked_pose_depth_error", "true_pose_depth_error"]]
     text = ["# The posterior update on KITTI 07's held-out snippets (written by scripts/cnn/posterior_update.py)", "",
             f"{len(starts)} snippets of {LENGTH} frames, starts {starts[0]}-{starts[-1]}, Zhou ATE (m). Depth error: "
             "per keyframe the median |d / d_mvs - 1| over the MVS prior's confident pixels (d median-scaled), then "
             "the median over the keyframes; prior = before the update, posterior = after the snippet's four "
             "updates. full - O.M.+D.W.: the mean of the per-snippet differences and its standard error.", "",
             "## Depth before and after the update, and what it does to tracking", "", md(depth), "",
+            "## One factor of the update at a time (`frontend.posterior.parts`)", "",
+            "inlier_ratio: the Beta is updated, the depth stays the prior's; inverse_depth: the Gaussian is updated, "
+            "the inlier ratio stays the prior's. minus_om_dw: paired against O.M.+D.W., as above.", "", md(factors),
+            "",
+            "## The depth after the four updates, measured with the tracked and with the true relative poses", "",
+            "The same search and update on each snippet's keyframe, with the poses the full setting tracked or with "
+            "the true relative poses (translations scaled to the tracked snippet's by least squares). Equal errors "
+            "say the tracking errors do not spoil the measurements' depth.", "", md(poses), "",
             f"## The update's knobs, with the multiview prior (O.M.+D.W.: {om_dw.mean():.6f} mean)", "", md(knobs), "",
             f"## The multiview prior's window (frames {', '.join(map(str, starts[::6]))})", "",
             "measured: the pixels the sweep measured (and the MVS prior is confident on); whole: every MVS-confident "

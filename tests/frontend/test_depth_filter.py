@@ -14,8 +14,10 @@ from frontend_eval.frontend.depth_filter import (
     search_range,
     tau2_one_pixel,
     update_posterior,
+    updated_parts,
     vogiatzis_update,
 )
+from frontend_eval.frontend.params import PosteriorParams
 from frontend_eval.frontend.keyframe_prior import DepthState, keyframe_prior
 
 
@@ -193,6 +195,23 @@ def test_no_measurement_pixels_unchanged_and_failed_match_penalty():
         state, x, torch.full_like(x, 1e-4), has2, 2.0, failed_match=failed, svo_failed_match_penalty=True
     )
     assert pen2.beta[0, 0, 0] == 11.0 and torch.equal(pen2.beta.flatten()[1:], state.beta.flatten()[1:])
+
+
+def test_updated_parts_keeps_the_factors_not_named():
+    before = DepthState(*(torch.full((1, 2, 2), v, dtype=torch.float64) for v in (0.5, 0.01, 7.0, 3.0)))
+    after = DepthState(*(torch.full((1, 2, 2), v, dtype=torch.float64) for v in (0.4, 0.004, 8.0, 3.5)))
+    assert updated_parts(before, after, "both") is after
+    inlier = updated_parts(before, after, "inlier_ratio")
+    assert (inlier.mu == 0.5).all() and (inlier.sigma2 == 0.01).all()
+    assert (inlier.alpha == 8.0).all() and (inlier.beta == 3.5).all()
+    depth = updated_parts(before, after, "inverse_depth")
+    assert (depth.mu == 0.4).all() and (depth.sigma2 == 0.004).all()
+    assert (depth.alpha == 7.0).all() and (depth.beta == 3.0).all()
+    with pytest.raises(ValueError, match="inlier_ratio"):
+        updated_parts(before, after, "beta")
+    with pytest.raises(ValueError, match="parts"):
+        PosteriorParams(parts="beta")
+    assert PosteriorParams(parts="inlier_ratio").parts == "inlier_ratio"
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

@@ -31,7 +31,7 @@ from frontend_eval.frontend.backend import Backend
 from frontend_eval.frontend.batch_state import BatchState
 from frontend_eval.frontend.keyframe_prior import keyframe_prior
 from frontend_eval.frontend.keyframes import keyframe_due
-from frontend_eval.frontend.params import FrontendParams, KeyframeParams
+from frontend_eval.frontend.params import FrontendParams, KeyframeParams, PosteriorParams
 from frontend_eval.frontend.pipeline import run_snippets, track_frame
 from frontend_eval.frontend.settings import SETTINGS
 from frontend_eval.frontend.tracking import TrackingResult
@@ -142,6 +142,26 @@ def test_posterior_inverse_depth_error_falls_with_more_frames(street):
     assert errs[4] < 0.95 * errs[2]
     assert errs[6] < 0.97 * errs[4]
     assert errs[6] < 0.75 * prior_errs[2]
+
+
+def test_posterior_parts_update_only_the_named_factors(street, street_pred):
+    # one tracked frame: one update from the same state, so each partial run carries one factor of the full run's
+    maps = {}
+    for parts in ("both", "inlier_ratio", "inverse_depth"):
+        params = FrontendParams(keyframe=KeyframeParams(max_frames=100, min_valid_ratio=0.0),
+                                posterior=PosteriorParams(parts=parts))
+        (r,) = run_snippets(street, [np.arange(2)], street_pred, SETTINGS["full"], params, keep_maps=True)
+        assert not r.failed, r.failure_reason
+        maps[parts] = r.keyframes[0]
+    both, inlier, depth = maps["both"], maps["inlier_ratio"], maps["inverse_depth"]
+    sigma0 = KeyframeParams().sigma0_ratio * both.prior_mu
+    np.testing.assert_array_equal(inlier.mu, inlier.prior_mu)
+    np.testing.assert_allclose(inlier.sigma2, sigma0**2, rtol=1e-5)
+    np.testing.assert_array_equal(inlier.inlier_prob, both.inlier_prob)
+    np.testing.assert_array_equal(depth.mu, both.mu)
+    np.testing.assert_allclose(depth.inlier_prob, depth.prior_inlier_prob, atol=1e-6)
+    moved = np.abs(both.mu - both.prior_mu) > 1e-6
+    assert moved.mean() > 0.2 and (np.abs(both.inlier_prob - both.prior_inlier_prob) > 1e-3).mean() > 0.2
 
 
 # ------------------------------------------------------------------------ 2. outliers and the inlier probability
