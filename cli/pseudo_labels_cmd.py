@@ -15,7 +15,8 @@ from .common import handle_errors, kind_option, open_sequences
               help="START:STOP: label only these frames (their windows may reach outside).")
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name; its dataset.height/width is the labels' resolution (the network's "
-                   "training resolution). Default: the preset of the folder's kind.")
+                   "training resolution), its predictor.multiview.sweep the plane sweep's knobs. Default: the preset "
+                   "of the folder's kind.")
 @kind_option
 @click.option("--poses", type=click.Choice(["orb", "ground-truth"]), default="orb", show_default=True,
               help="The windows' poses: ORB features (no ground truth), or the sequence's ground truth (to measure "
@@ -39,7 +40,9 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
 
     With ORB poses a frame's inverse depth is in units of 1 / (its frame step): train with the scale-invariant
     label loss (training.supervision: labels). ORB runs on the images at their own resolution, the sweep at the
-    labels'. Frames whose poses fail get no label and training skips them. A re-run keeps the frames already made.
+    labels', with the config's predictor.multiview.sweep (planes, their inverse-depth range in 1 / frame step,
+    the ZNCC window and the confidence checks; the defaults are set for KITTI streets). Frames whose poses fail get
+    no label and training skips them. A re-run keeps the frames already made.
 
     \b
     Example:
@@ -53,8 +56,8 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
     from frontend_eval.mvs.pseudo_labels import PseudoLabelParams, label_sequence, orb_resolution
     from frontend_eval.training.labels import frame_range, restrict_frames
 
-    params = PseudoLabelParams(radius=radius, poses=poses)
-    _, seqs = open_sequences(root, config_path, kind, sequences)
+    cfg, seqs = open_sequences(root, config_path, kind, sequences)
+    params = PseudoLabelParams(radius=radius, poses=poses, sweep=cfg.predictor.multiview.sweep)
     span = frame_range(frame_spec) if frame_spec else None
     out = writable_folder(out_dir, "labels folder")
     for seq in seqs:

@@ -99,7 +99,7 @@ predictor:  # Error levels of the predictors that have any, and the network and 
     semantic_width: 1024  # ESPNet's input width (its logits are resized back, bilinear), px, multiple of 8
     movable_inlier_prob: null  # q: inlier probability of a movable-class pixel, w' = w (1 - P_movable (1 - q)), prob. (None: off, the mask alone; needs a semantic network)
     movable_classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]  # Cityscapes classes whose probabilities sum to P_movable, names
-  multiview:  # Options of the multiview predictor; ``sweep``: the plane sweep's (defaults set for KITTI streets).
+  multiview:  # Options of the multiview predictor; ``sweep``: the plane sweep's, also for pseudo-labels (KITTI defaults).
     radius: 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
     window: centred  # 'centred': radius frames each side; 'past': the 2 radius frames before the keyframe
     sigma_measured: 0.03  # sigma0 / mu0 of a pixel the sweep measured (its median error on KITTI 07: 2-3 %), -

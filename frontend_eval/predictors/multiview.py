@@ -46,7 +46,7 @@ _MESSAGE = "predictor.multiview: {name} must be {rule} (got {value!r})"
 
 @dataclass(frozen=True)
 class MultiViewParams:
-    """Options of the multiview predictor; ``sweep``: the plane sweep's (defaults set for KITTI streets)."""
+    """Options of the multiview predictor; ``sweep``: the plane sweep's, also for pseudo-labels (KITTI defaults)."""
 
     radius: int = 2  # neighbours on each side of the keyframe swept against (10 Hz KITTI: 2), count
     window: str = "centred"  # 'centred': radius frames each side; 'past': the 2 radius frames before the keyframe

@@ -122,6 +122,32 @@ def test_training_skips_the_frames_the_manifest_says_got_no_label(street, labell
         DepthLabelFrames([seq], labels)
 
 
+def test_the_configs_sweep_knobs_make_the_labels(street, labelled, tmp_path):
+    """predictor.multiview.sweep of --config reaches the sweep: the manifest records it, and a plane range that ends
+    before the scene's inverse depths (all planes farther than 1000 frame steps) leaves too few confident pixels."""
+    import yaml
+
+    out, _ = labelled
+    config = tmp_path / "far_planes.yaml"
+    sweep = {"planes": 16, "min_inv_depth": 0.0001, "max_inv_depth": 0.001}
+    config.write_text(yaml.safe_dump({"dataset": {"height": H, "width": W},
+                                      "predictor": {"multiview": {"sweep": sweep}}}))
+    res = CliRunner().invoke(main, ["pseudo-labels", "--data", str(street), "--frames", "2:3", "--out",
+                                    str(tmp_path / "far"), "--config", str(config), "--radius", "2", "--quiet"])
+    assert res.exit_code == 0, res.output
+    seq = _seq(street)
+    manifest = json.loads((tmp_path / "far" / seq.name / MANIFEST).read_text())
+    recorded = manifest["source"]["params"]["sweep"]
+    assert {k: recorded[k] for k in sweep} == sweep
+    assert json.loads((out / seq.name / MANIFEST).read_text())["source"]["params"]["sweep"]["planes"] == 128
+    assert "confident" in manifest["frames"]["2"]["reason"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"predictor": {"multiview": {"sweep": {"plane": 16}}}}))
+    res = CliRunner().invoke(main, ["pseudo-labels", "--data", str(street), "--out", str(tmp_path / "bad"),
+                                    "--config", str(bad), "--quiet"])
+    assert res.exit_code == 2 and "plane" in res.output
+
+
 def test_ground_truth_poses_on_a_sequence_without_them_is_refused(tmp_path, street):
     import shutil
 
