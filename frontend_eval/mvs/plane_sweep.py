@@ -135,6 +135,11 @@ def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tenso
     return warped, inside[:, None].float(), uv.reshape(-1, 2, H, W).permute(0, 2, 3, 1)
 
 
+def _mean_score(sums: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """The mean ZNCC over the neighbours that saw a plane, sums / counts, and -2 (below any ZNCC) where none did."""
+    return (sums / counts.clamp_min(1)).masked_fill_(counts == 0, -2.0)
+
+
 def _refine(scores: torch.Tensor, best: torch.Tensor) -> torch.Tensor:
     """Sub-plane offset in [-0.5, 0.5] of a parabola through the scores at best-1, best, best+1 (0 at the ends)."""
     D = scores.shape[0]
@@ -170,9 +175,12 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
     ref = reference.float()[None, None]
     ref_mean = box_mean(ref, p.window)
     ref_var = (box_mean(ref * ref, p.window) - ref_mean ** 2).clamp_min(0)
-    sums = torch.zeros(3, D, H, W)  # all neighbours, half a, half b
-    counts = torch.zeros(3, D, H, W)
-    which = [(0, range(len(neighbours))), (1, a), (2, b)]
+    # per group of neighbours (half a, half b, and any in neither) the sums of their scores and their counts; all
+    # neighbours' are the groups' sums
+    rest = [n for n in range(len(neighbours)) if n not in a and n not in b]
+    group = {n: g for g, members in enumerate((a, b, rest)) for n in members}
+    sums = torch.zeros(3 if rest else 2, D, H, W)
+    counts = torch.zeros_like(sums)
     sweep_px = torch.zeros(H, W)
     for n, (img, T) in enumerate(zip(neighbours, T_src_ref)):
         ends = warp_to_reference(img, K, T, planes[[0, -1]])[2]
@@ -181,25 +189,24 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
             warped, inside, _ = warp_to_reference(img, K, T, planes[s : s + p.plane_chunk])
             score = zncc(ref, ref_mean, ref_var, warped, p.window)[:, 0]
             ok = box_mean(inside, p.window)[:, 0] > 0.999  # the whole window lands inside the neighbour
-            score = torch.where(ok, score, torch.zeros_like(score))
-            for k, members in which:
-                if n in members:
-                    sums[k, s : s + p.plane_chunk] += score
-                    counts[k, s : s + p.plane_chunk] += ok.float()
-    mean = torch.where(counts > 0, sums / counts.clamp_min(1), torch.full_like(sums, -2.0))
-    best = mean.argmax(1)  # (3, H, W)
-    score_all = mean[0].gather(0, best[0][None])[0]
+            sums[group[n], s : s + p.plane_chunk] += torch.where(ok, score, torch.zeros_like(score))
+            counts[group[n], s : s + p.plane_chunk] += ok
+    count_all = counts.sum(0)
+    mean_all = _mean_score(sums.sum(0), count_all)
+    best_all = mean_all.argmax(0)  # (H, W)
+    best_a, best_b = (_mean_score(sums[g], counts[g]).argmax(0) for g in (0, 1))
+    score_all = mean_all.gather(0, best_all[None])[0]
     idx = torch.arange(D)[:, None, None]
-    far = (idx - best[0][None]).abs() > 3
-    second = torch.where(far, mean[0], torch.full_like(mean[0], -2.0)).amax(0)
-    disagree = (best[1] - best[2]).abs().float()
-    index = best[0].float() + _refine(mean[0], best[0])
+    far = (idx - best_all[None]).abs() > 3
+    second = mean_all.masked_fill(~far, -2.0).amax(0)
+    disagree = (best_a - best_b).abs().float()
+    index = best_all.float() + _refine(mean_all, best_all)
     step = (p.max_inv_depth - p.min_inv_depth) / (D - 1)
     inv = (p.min_inv_depth + index * step).float()
     confident = ((score_all >= p.min_zncc) & (score_all - second >= p.min_uniqueness)
                  & (ref_var[0, 0].sqrt() >= p.min_texture) & (disagree <= p.consistency_planes)
-                 & (best[0] > 0) & (best[0] < D - 1) & (sweep_px >= p.min_sweep_px)
-                 & (counts[1].gather(0, best[0][None])[0] > 0) & (counts[2].gather(0, best[0][None])[0] > 0))
+                 & (best_all > 0) & (best_all < D - 1) & (sweep_px >= p.min_sweep_px)
+                 & (counts[0].gather(0, best_all[None])[0] > 0) & (counts[1].gather(0, best_all[None])[0] > 0))
     return SweepResult(inv_depth=inv, confident=confident, score=score_all.float(), halves_disagree=disagree)
 
 

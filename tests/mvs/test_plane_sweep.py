@@ -97,6 +97,38 @@ def test_a_textured_plane_comes_back_at_its_inverse_depth():
     assert float(out.score[conf].min()) >= p.min_zncc
 
 
+def test_a_neighbour_in_neither_half_counts_in_the_mean_score():
+    """Three neighbours, the halves [0] and [1]: the third (in neither) still enters the mean over all neighbours.
+    The score is, where every neighbour sees every plane's window, the best over the planes of the three
+    neighbours' mean ZNCC, each computed here plane by plane with warp_to_reference and zncc; with halves [0] and
+    [1, 2] (the same mean) it is the same, and without the third neighbour it differs."""
+    H, W, rho = 60, 160, 0.2
+    tex = _texture(H, W, seed=4)
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    ref = torch.from_numpy(tex(u, v).astype(np.float32))
+    xs = [-0.5, 0.5, 0.25]
+    srcs = [torch.from_numpy((tex(u + 200 * c * rho, v) + 0.02 * tex(3 * u, 2 * v + c)).astype(np.float32))
+            for c in xs]
+    poses = [_pose([-c, 0, 0]) for c in xs]
+    p = PlaneSweepParams(planes=32, min_inv_depth=0.01, max_inv_depth=0.5)
+    rest = sweep(ref, srcs, K, poses, ([0], [1]), p)
+    halves = sweep(ref, srcs, K, poses, ([0], [1, 2]), p)
+    two = sweep(ref, srcs[:2], K, poses[:2], ([0], [1]), p)
+    r = ref[None, None]
+    m = box_mean(r, p.window)
+    var = (box_mean(r * r, p.window) - m * m).clamp_min(0)
+    scores, seen = [], torch.ones(H, W, dtype=torch.bool)
+    for img, T in zip(srcs, poses):
+        warped, inside, _ = warp_to_reference(img, K, T, p.inv_depths())
+        scores.append(zncc(r, m, var, warped, p.window)[:, 0])
+        seen &= (box_mean(inside, p.window)[:, 0] > 0.999).all(0)
+    want = (sum(scores) / 3).amax(0)
+    assert float(seen.float().mean()) > 0.3
+    assert torch.allclose(rest.score[seen], want[seen], atol=1e-5)
+    assert torch.allclose(rest.score, halves.score, atol=1e-6)
+    assert float((rest.score - two.score).abs()[seen].max()) > 1e-3
+
+
 def test_a_flat_image_has_no_confident_pixel_and_fill_refuses_it():
     flat = torch.full((40, 60), 0.5)
     out = sweep(flat, [flat, flat], K, [_pose([-1, 0, 0]), _pose([1, 0, 0])], ([0], [1]),
