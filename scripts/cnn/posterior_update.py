@@ -85,6 +85,20 @@ def paired(full: np.ndarray, om_dw: np.ndarray) -> dict:
             "full_lower_in": f"{int((d < 0).sum())}/{len(d)}"}
 
 
+def motion_errors(seq, results) -> dict:
+    """Per tracked frame j = 1..4 of the snippets: the mean angle (degrees) between the tracked and the true
+    translation from the first frame, and the mean of (|t_j| / |t_j true|) / (|t_1| / |t_1 true|), the scale
+    relative to frame 1's: {'direction_deg': [...], 'scale': [...]}."""
+    angles, scales = [], []
+    for r in results:
+        gt = np.linalg.inv(seq.poses[r.indices[0]])[None] @ seq.poses[r.indices]
+        t_true, t = gt[1:, :3, 3], r.T_c0_c[1:, :3, 3]
+        n_true, n = np.linalg.norm(t_true, axis=1), np.linalg.norm(t, axis=1)
+        angles.append(np.degrees(np.arccos(np.clip((t * t_true).sum(1) / (n * n_true), -1.0, 1.0))))
+        scales.append((n / n_true) / (n[0] / n_true[0]))
+    return {"direction_deg": np.mean(angles, 0).tolist(), "scale": np.mean(scales, 0).tolist()}
+
+
 def true_pose_depth(seq, frames: dict, tracked: list, refs: dict, fe) -> dict:
     """The keyframe's depth error after the snippet's four updates (discrete_depth_search, update_posterior with
     the config's options, settings full) measured with the tracked relative poses and with the true ones, the true
@@ -194,6 +208,11 @@ def main() -> None:
                      "prior_depth_error": float(np.median(before)), "posterior_depth_error": float(np.median(after)),
                      **paired(zhou(seq, full), zhou(seq, om_dw))})
         print(rows[-1], flush=True)
+        for setting, results in (("O.M.+D.W.", om_dw), ("full", full)):
+            m = motion_errors(seq, results)
+            rows.append({"part": "motion", "prior": label, "setting": setting,
+                         **{f"direction_deg_{j + 1}": v for j, v in enumerate(m["direction_deg"])},
+                         **{f"scale_{j + 1}": v for j, v in enumerate(m["scale"][1:], 1)}})
         poses = true_pose_depth(seq, priors[label], full, refs, cfg.frontend)
         for parts in ("inlier_ratio", "inverse_depth"):
             fe = dataclasses.replace(cfg.frontend, posterior=dataclasses.replace(cfg.frontend.posterior, parts=parts))
@@ -226,6 +245,8 @@ def main() -> None:
                                       "full_lower_in"]].rename(columns={"knob": "parts", "full_mean": "mean"})
     factors = factors.rename(columns={"full_minus_om_dw": "minus_om_dw", "full_lower_in": "lower_in"})
     poses = d[d.part == "poses"][["prior", "prior_depth_error", "tracked_pose_depth_error", "true_pose_depth_error"]]
+    motion = d[d.part == "motion"][["prior", "setting", *[f"direction_deg_{j}" for j in range(1, LENGTH)],
+                                    *[f"scale_{j}" for j in range(2, LENGTH)]]]
     text = ["# The posterior update on KITTI 07's held-out snippets (written by scripts/cnn/posterior_update.py)", "",
             f"{len(starts)} snippets of {LENGTH} frames, starts {starts[0]}-{starts[-1]}, Zhou ATE (m). Depth error: "
             "per keyframe the median |d / d_mvs - 1| over the MVS prior's confident pixels (d median-scaled), then "
@@ -240,6 +261,10 @@ def main() -> None:
             "The same search and update on each snippet's keyframe, with the poses the full setting tracked or with "
             "the true relative poses (translations scaled to the tracked snippet's by least squares). Equal errors "
             "say the tracking errors do not spoil the measurements' depth.", "", md(poses), "",
+            "## What the update does to the tracked motion", "",
+            "Per tracked frame j of the snippets, the mean angle (degrees) between the tracked and the true "
+            "translation from the first frame, and the mean scale relative to frame 1's, (|t_j| / |t_j true|) / "
+            "(|t_1| / |t_1 true|) (frame 1 is tracked against the prior in both settings).", "", md(motion), "",
             f"## The update's knobs, with the multiview prior (O.M.+D.W.: {om_dw.mean():.6f} mean)", "", md(knobs), "",
             f"## The multiview prior's window (frames {', '.join(map(str, starts[::6]))})", "",
             "measured: the pixels the sweep measured (and the MVS prior is confident on); whole: every MVS-confident "
