@@ -361,8 +361,11 @@ def test_a_signal_to_the_process_exits_with_its_status(street, tmp_path, signum,
     cfg.write_text("dataset:\n  height: 128\n  width: 416\nevaluation:\n  batch_size: 1\n")
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "frontend_eval.cli.main", *map(str, run_args(street, cfg, out))]
+    # a shell without job control starts background jobs with SIGINT ignored, and Python then keeps it ignored: give
+    # the child SIGINT's default, as a terminal's Ctrl-C finds it, whatever the test runner was started with
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "MPLBACKEND": "Agg"})
+                            env={**os.environ, "MPLBACKEND": "Agg"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.time()
     while not list((out / "parts").glob("*.manifest.json")) and proc.poll() is None and time.time() - t0 < 120:
         time.sleep(0.05)
