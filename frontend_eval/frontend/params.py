@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -171,6 +171,10 @@ class DepthSearchParams:
         check_number("min_inv_depth", self.min_inv_depth, gt=0)
         check_number("tau_lambda_px", self.tau_lambda_px, gt=0)
         check_number("cpu_chunk_pixels", self.cpu_chunk_pixels, ge=0, integer=True)
+
+    def search_options(self) -> dict:
+        """discrete_depth_search's keyword arguments: every field here, by name."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True)

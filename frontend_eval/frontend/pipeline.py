@@ -228,12 +228,8 @@ def search_keyframe_depth(st: BatchState, I_f: Tensor, tracked: TrackedFrame, pa
     """Algorithm 1, "update the depth map of the keyframe given T_i": eq. 6, each keyframe pixel's inverse depth
     re-measured by the 3x3 NCC grid search over μ ± n_sigma·σ in frame i (I_f (B,H,W)) at the tracked pose and
     affine a, b, with its variance τ² = (δd/δλ)² τ_λ² (eq. 8, one pixel along the epipolar line) -> (B,H,W) each."""
-    return discrete_depth_search(
-        st.I_kf, I_f, st.depth.mu, st.depth.sigma, tracked.T_f_kf, st.K, a=st.ab[:, 0], b=st.ab[:, 1],
-        n_samples=params.n_samples, min_inv_depth=params.min_inv_depth, ncc_threshold=params.ncc_threshold,
-        min_patch_std=params.min_patch_std, patch_depth=params.patch_depth, tau_lambda_px=params.tau_lambda_px,
-        n_sigma=params.n_sigma, cpu_chunk_pixels=params.cpu_chunk_pixels, backend=backend,
-    )
+    return discrete_depth_search(st.I_kf, I_f, st.depth.mu, st.depth.sigma, tracked.T_f_kf, st.K, a=st.ab[:, 0],
+                                 b=st.ab[:, 1], backend=backend, **params.search_options())
 
 
 def update_keyframe_depth(st: BatchState, search: DepthSearchResult, tracked: TrackedFrame, params: PosteriorParams,

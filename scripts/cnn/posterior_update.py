@@ -119,17 +119,14 @@ def true_pose_depth(seq, frames: dict, tracked: list, refs: dict, fe) -> dict:
     scale = (true[:, :, :3, 3] * poses["tracked"][:, :, :3, 3]).sum((1, 2)) / (true[:, :, :3, 3] ** 2).sum((1, 2))
     true[:, :, :3, 3] *= scale[:, None, None]
     poses["true"] = true
-    ds, post = fe.depth_search, fe.posterior
+    post = fe.posterior
     out = {}
     for name, T_c0_c in poses.items():
         st = keyframe_depth_prior(pred, SETTINGS["full"], fe.keyframe, "cpu")
         for j in range(1, LENGTH):
             T = torch.from_numpy(np.linalg.inv(T_c0_c[:, j]) @ T_c0_c[:, 0]).float()
             I_f = torch.stack([torch.from_numpy(seq.gray(s + j)) for s in starts])
-            found = discrete_depth_search(I_kf, I_f, st.mu, st.sigma, T, K, n_samples=ds.n_samples,
-                                          min_inv_depth=ds.min_inv_depth, ncc_threshold=ds.ncc_threshold,
-                                          min_patch_std=ds.min_patch_std, patch_depth=ds.patch_depth,
-                                          tau_lambda_px=ds.tau_lambda_px, n_sigma=ds.n_sigma)
+            found = discrete_depth_search(I_kf, I_f, st.mu, st.sigma, T, K, **fe.depth_search.search_options())
             st = update_posterior(st, found.measurement, found.tau2, found.has_measurement, post.inv_depth_range,
                                   failed_match=found.failed_match, svo_failed_match_penalty=post.failed_match_penalty,
                                   min_sigma2=post.min_sigma2)
