@@ -3,6 +3,7 @@ PnP estimate of each short snippet from its images alone (the paper's "ORB-SLAM 
 
 from __future__ import annotations
 
+from .frame_store import FrameStore
 from .orb_short import BaselineResult, OrbShortParams, orb_short
 
-__all__ = ["BaselineResult", "OrbShortParams", "orb_short"]
+__all__ = ["BaselineResult", "FrameStore", "OrbShortParams", "orb_short"]

@@ -623,14 +623,20 @@ def _track(feats: list[Features], K: np.ndarray, m: _Map, k: int, params: OrbSho
     return out
 
 
-def orb_short(images, K, params: OrbShortParams | None = None) -> BaselineResult:
+def orb_short(images, K, params: OrbShortParams | None = None, features: list[Features] | None = None
+              ) -> BaselineResult:
     """Camera-to-first-camera poses of a short snippet from ORB features alone (essential matrix on frames 0-1,
     triangulation, PnP for the rest), or a failed result with its reason; images: sequence of L >= 2 gray images
-    (H, W), uint8 or float in [0, 1]; K (3, 3) intrinsics of those images. ValueError on malformed input."""
+    (H, W), uint8 or float in [0, 1]; K (3, 3) intrinsics of those images; features: each image's ``detect`` with
+    the same params, already detected (a FrameStore's), instead of detecting them here. ValueError on malformed
+    input."""
     start = time.perf_counter()
     p = OrbShortParams() if params is None else params
     imgs, K = _check_input(images, K)
     L = len(imgs)
+    if features is not None and (len(features) != L or not all(isinstance(f, Features) for f in features)):
+        raise ValueError(f"features must be one Features per image ({L}), got {len(features)} "
+                         f"({', '.join(sorted({type(f).__name__ for f in features}))})")
     if not -L < p.init_frame < L or p.init_frame % L == 0:
         raise ValueError(f"init_frame {p.init_frame} does not name a frame other than 0 in a snippet of {L} images")
     k = p.init_frame % L
@@ -638,7 +644,7 @@ def orb_short(images, K, params: OrbShortParams | None = None) -> BaselineResult
     T[0] = np.eye(4)
     n_points = 0
     try:
-        feats = [detect(im, p) for im in imgs]
+        feats = list(features) if features is not None else [detect(im, p) for im in imgs]
         while True:
             try:
                 m = initialise(feats[0], feats[k], K, p, k)

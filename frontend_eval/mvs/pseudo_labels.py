@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from ..atomic import atomic_write_text
+from ..baselines.frame_store import FrameStore
 from ..baselines.orb_short import OrbShortParams, orb_short
 from ..datasets.base import Sequence
 from ..errors import DataError
@@ -105,31 +106,34 @@ def _halves(offsets: list[int]) -> tuple[list[int], list[int]]:
     return order[:h], order[h:]
 
 
-def _window_poses(frames: list[int], seq: Sequence, orb_images, orb_K, params: PseudoLabelParams
-                  ) -> tuple[np.ndarray | None, str]:
-    """(camera-to-first-camera poses (L, 4, 4) of the window's frames, '') or (None, why not)."""
+def _window_poses(frames: list[int], seq: Sequence, orb_images, orb_K, params: PseudoLabelParams,
+                  orb_features=None) -> tuple[np.ndarray | None, str]:
+    """(camera-to-first-camera poses (L, 4, 4) of the window's frames, '') or (None, why not); orb_features[i]:
+    frame i's ORB features, already detected with params.orb (None: detected here)."""
     if params.poses == "ground-truth":
         T = seq.poses[frames] if seq.poses is not None else None
         if T is None or not np.isfinite(T).all():
             return None, "no ground-truth pose for every frame of its window"
         return np.linalg.inv(T[0])[None] @ T, ""
-    res = orb_short([orb_images[i] for i in frames], orb_K, params.orb)
+    feats = None if orb_features is None else [orb_features[i] for i in frames]
+    res = orb_short([orb_images[i] for i in frames], orb_K, params.orb, features=feats)
     if res.failed:
         return None, f"ORB poses of frames {frames[0]}-{frames[-1]} failed: {res.reason}"
     return res.T_c0_c, ""
 
 
 def label_frame(index: int, seq: Sequence, grays, orb_images, orb_K, params: PseudoLabelParams,
-                frames: list[int] | None = None) -> FrameLabel:
+                frames: list[int] | None = None, orb_features=None) -> FrameLabel:
     """Frame ``index``'s pseudo-label: grays[i] are the frames at the label resolution (seq.K), orb_images[i] at
-    the resolution of orb_K; ``frames``: the window swept over, ``index`` among them (default: ``window``)."""
+    the resolution of orb_K; ``frames``: the window swept over, ``index`` among them (default: ``window``);
+    orb_features[i]: frame i's ORB features, detected with params.orb on orb_images[i] (None: detected here)."""
     start = time.perf_counter()
     frames = window(index, len(seq), params.radius) if frames is None else list(frames)
     if index not in frames:
         raise ValueError(f"frame {index} is not in its window {frames}")
     if len(frames) < 3:
         return FrameLabel(index, None, None, f"its window has {len(frames)} frames (need 3)")
-    T, why = _window_poses(frames, seq, orb_images, orb_K, params)
+    T, why = _window_poses(frames, seq, orb_images, orb_K, params, orb_features)
     if T is None:
         return FrameLabel(index, None, None, why, seconds=time.perf_counter() - start)
     r = frames.index(index)
@@ -198,25 +202,22 @@ def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: P
     manifest = {"sequence": seq.name, "dataset": str(seq.root), "source": source, "complete": False,
                 "frames": dict(old["frames"]) if old else {}}
     todo = [int(i) for i in np.flatnonzero(np.asarray(seq.valid, bool))]
-    grays = {}
-
-    def gray(s: Sequence, cache: dict, i: int) -> np.ndarray:
-        if i not in cache:
-            cache[i] = s.gray(i)
-        return cache[i]
-
-    orb_cache: dict = {}
+    keep = 2 * (2 * params.radius + 1)  # the window and the next one's
+    grays = FrameStore(seq.gray, params.orb, keep)
+    orb = grays if orb_seq is None else FrameStore(orb_seq.gray, params.orb, keep)
     for i in todo:
         if str(i) in manifest["frames"] and (manifest["frames"][str(i)]["reason"]
                                              or (out / f"{i:06d}_invdepth.npy").is_file()):
             continue
+        t0 = time.perf_counter()
         need = window(i, len(seq), params.radius)
-        g = {j: gray(seq, grays, j) for j in need}
-        o = {j: gray(orb_seq or seq, orb_cache, j) for j in need} if params.poses == "orb" else {}
-        lab = label_frame(i, seq, g, o, np.asarray((orb_seq or seq).K, np.float64), params)
-        for cache in (grays, orb_cache):  # keep only what the next windows reuse
-            for j in [j for j in cache if j < need[0]]:
-                del cache[j]
+        g = {j: grays.image(j) for j in need}
+        if params.poses == "orb":
+            o, feats = {j: orb.image(j) for j in need}, {j: orb.features(j) for j in need}
+        else:
+            o, feats = {}, None
+        lab = label_frame(i, seq, g, o, np.asarray((orb_seq or seq).K, np.float64), params, orb_features=feats)
+        lab.seconds = time.perf_counter() - t0  # with the reading and ORB detection of the frames new to the store
         if lab.inv_depth is not None:
             save_npy(out / f"{i:06d}_conf.npy", lab.confident.astype(np.float32))
             save_npy(out / f"{i:06d}_invdepth.npy", lab.inv_depth)

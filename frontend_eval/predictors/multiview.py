@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..baselines.frame_store import FrameStore
 from ..datasets.base import Sequence, load_gray, scale_intrinsics
 from ..mvs.plane_sweep import PlaneSweepParams
 from ..mvs.pseudo_labels import FrameLabel, PseudoLabelParams, label_frame, orb_resolution, past_window, window
@@ -94,6 +95,7 @@ class MultiViewPredictor(Predictor):
         self.name = f"multiview:{inner.name}"
         self.needs_ground_truth = inner.needs_ground_truth
         self.fallbacks: dict[tuple[str, int], str] = {}  # (sequence, frame) -> why the sweep gave nothing
+        self._stores: tuple | None = None  # (sequence, its FrameStore at the working resolution, at ORB's)
 
     def check(self, sequence: Sequence) -> None:
         """The inner predictor's check."""
@@ -105,21 +107,34 @@ class MultiViewPredictor(Predictor):
             return past_window(index, self.params.radius)
         return window(index, n, self.params.radius)
 
+    def stores(self, sequence: Sequence) -> tuple[FrameStore, FrameStore, np.ndarray]:
+        """The frame stores of ``sequence`` (the last one swept: a new sequence replaces them), at the working
+        resolution and at ORB's (the same store where they coincide), and the intrinsics at ORB's: consecutive
+        keyframes' windows overlap, so each frame is read and ORB-detected once."""
+        if self._stores is None or self._stores[0] is not sequence:
+            hw = (int(sequence.height), int(sequence.width))
+            own = orb_resolution(sequence)
+            images = getattr(sequence, "images", None)
+            labels = self.params.labels()
+            keep = 2 * (2 * self.params.radius + 1)  # a window (either kind) and the next one's
+            work = FrameStore(sequence.gray, labels.orb, keep)
+            if own != hw and images is not None:
+                orb = FrameStore(lambda j: load_gray(images[j], own), labels.orb, keep)
+                orb_K = scale_intrinsics(np.asarray(sequence.K, np.float64), hw, own)
+            else:
+                orb, orb_K = work, np.asarray(sequence.K, np.float64)
+            self._stores = (sequence, work, orb, orb_K)
+        return self._stores[1:]
+
     def sweep(self, sequence: Sequence, index: int) -> FrameLabel:
         """The plane sweep of keyframe ``index`` over its window at the working resolution, poses from ORB on the
         images at their own resolution where the sequence reads image files (as ``frontend-eval pseudo-labels``:
         at KITTI's 128x416 ORB's poses are far worse); a warning names a frame that gets no measurement, once."""
         frames = self.frames(index, len(sequence))
-        grays = {j: sequence.gray(j) for j in frames}
-        hw = (int(sequence.height), int(sequence.width))
-        own = orb_resolution(sequence)
-        images = getattr(sequence, "images", None)
-        if own != hw and images is not None:
-            orb_grays = {j: load_gray(images[j], own) for j in frames}
-            orb_K = scale_intrinsics(np.asarray(sequence.K, np.float64), hw, own)
-        else:
-            orb_grays, orb_K = grays, np.asarray(sequence.K, np.float64)
-        label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels(), frames)
+        work, orb, orb_K = self.stores(sequence)
+        grays = {j: work.image(j) for j in frames}
+        orb_grays, feats = {j: orb.image(j) for j in frames}, {j: orb.features(j) for j in frames}
+        label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels(), frames, feats)
         if label.inv_depth is None and (sequence.name, index) not in self.fallbacks:
             self.fallbacks[(sequence.name, index)] = label.reason
             warnings.warn(f"{self.name}: frame {index} of {sequence.name!r} has the inner prediction only "

@@ -223,18 +223,24 @@ def _run_frontend(ctx: Context, unit: Unit, want_figure: bool) -> UnitResult:
 
 
 def _run_orb(ctx: Context, unit: Unit) -> UnitResult:
-    from ..baselines.orb_short import orb_short
+    from ..baselines.frame_store import FrameStore
+    from ..baselines.orb_short import OrbShortParams, orb_short
 
     seq = ctx.sequence(unit.source, unit.sequence, native_size=True)
+    params = OrbShortParams()
+    store = FrameStore(seq.gray, params, keep=2 * unit.length)  # overlapping snippets read and detect a frame once
     rows, traj = [], {}
     for s in unit.starts:
         w = np.arange(s, s + unit.length)
-        res = orb_short([seq.gray(int(i)) for i in w], seq.K)
+        t0 = time.perf_counter()
+        images, feats = [store.image(int(i)) for i in w], [store.features(int(i)) for i in w]
+        res = orb_short(images, seq.K, params, features=feats)
+        seconds = time.perf_counter() - t0  # with the reading and detection of the frames new to the store
         gt, gt_rel = _gt(seq, w)
         err = trajectory_errors(None if res.failed else gt, res.T_c0_c)  # a failed snippet has no score
         rows.append(_row(unit, s, zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"],
                          sim3_ate=err["sim3_ate"], keyframes=0, failed=bool(res.failed), reason=res.reason,
-                         seconds=float(res.seconds)))
+                         seconds=seconds))
         traj[int(s)] = (seq.timestamps[w], res.T_c0_c, gt_rel)
     return UnitResult(unit, rows, [], traj)
 

@@ -99,6 +99,36 @@ def test_the_sweep_turns_a_constant_prior_into_the_streets_depth(street):
     assert np.array_equal(one.sigma_ratio, pred.sigma_ratio[0].numpy())
 
 
+def test_consecutive_keyframes_read_and_detect_each_frame_once(street, street_root, monkeypatch):
+    """Keyframes 1, 2, 3 (each window frames 0-4): one predictor detects ORB features on each of the 5 frames once
+    (15 detections without its frame store) and predicts exactly what a fresh predictor per keyframe does; another
+    sequence gets a store of its own."""
+    import importlib
+
+    frame_store = importlib.import_module("frontend_eval.baselines.frame_store")
+    orb = importlib.import_module("frontend_eval.baselines.orb_short")  # the package re-exports the function
+
+    calls = []
+    real = frame_store.detect
+
+    def counting(img, params):
+        calls.append(img.shape)
+        return real(img, params)
+
+    monkeypatch.setattr(frame_store, "detect", counting)
+    monkeypatch.setattr(orb, "detect", counting)
+    mv = MultiViewPredictor(ConstantDepthPredictor(10.0))
+    shared = [mv.predict_frame(street, i) for i in (1, 2, 3)]
+    assert len(calls) == 5
+    for i, got in zip((1, 2, 3), shared):
+        fresh = MultiViewPredictor(ConstantDepthPredictor(10.0)).predict_frame(street, i)
+        assert np.array_equal(got.inv_depth, fresh.inv_depth) and np.array_equal(got.sigma_ratio, fresh.sigma_ratio)
+    assert len(calls) == 5 + 3 * 5
+    other = open_dataset(street_root, size=(H, W)).sequence(street.name)
+    mv.predict_frame(other, 2)
+    assert len(calls) == 5 + 3 * 5 + 5
+
+
 def test_the_past_window_holds_only_frames_an_online_front_end_has_seen():
     """'past' with radius 2: the keyframe and the 4 frames before it (fewer at the sequence start); 'centred': 2 a
     side, shifted inside the sequence at its ends."""
