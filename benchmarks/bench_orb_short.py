@@ -1,0 +1,74 @@
+"""Seconds per snippet of the ``orb_short`` baseline over consecutive 5-frame snippets (stride 1, as ``frontend-eval
+run`` scores them): each snippet detecting its frames' ORB features itself, and from a ``FrameStore`` that reads and
+detects each frame once for the snippets that share it (what ``run`` does). On a synthetic street at 370x1226
+(KITTI's own image size, at which ``run`` scores this baseline), or on a dataset folder's frames at their own size
+(``--data``). The poses of the two paths are checked to be identical.
+
+    python benchmarks/bench_orb_short.py [--json] [--data DIR --sequence NAME] [--snippets 40] [--length 5]
+
+With --json: {"seconds_detecting", "seconds_from_store" (means per snippet, reading excluded from the first and
+included in the second), "speedup", "snippets", "length", "resolution", "identical", "source"}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from frontend_eval.baselines import FrameStore, OrbShortParams, orb_short
+from frontend_eval.datasets import open_dataset
+from frontend_eval.datasets.base import image_size
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=None, help="a dataset folder (default: a synthetic street made here)")
+    ap.add_argument("--sequence", default=None)
+    ap.add_argument("--snippets", type=int, default=40, help="consecutive snippets timed")
+    ap.add_argument("--length", type=int, default=5)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(args.data) if args.data else Path(tmp) / "street"
+        if args.data is None:
+            from frontend_eval.datasets.synthetic import generate
+
+            generate("street", root, frames=args.snippets + args.length - 1, seed=9, height=370, width=1226)
+        ds = open_dataset(root)
+        name = args.sequence or ds.sequence_names[0]
+        first = ds.sequence(name)
+        images = getattr(first, "images", None)
+        size = image_size(images[0]) if images else (first.height, first.width)
+        seq = open_dataset(root, size=size).sequence(name)
+        n = min(args.snippets, len(seq) - args.length + 1)
+        grays = {i: seq.gray(i) for i in range(n + args.length - 1)}  # read beforehand: detection alone is timed
+        params = OrbShortParams()
+        t0 = time.perf_counter()
+        plain = [orb_short([grays[i] for i in range(s, s + args.length)], seq.K, params) for s in range(n)]
+        t_plain = (time.perf_counter() - t0) / n
+        store = FrameStore(seq.gray, params, keep=2 * args.length)
+        t0 = time.perf_counter()
+        stored = [orb_short([store.image(i) for i in range(s, s + args.length)], seq.K, params,
+                            features=[store.features(i) for i in range(s, s + args.length)]) for s in range(n)]
+        t_store = (time.perf_counter() - t0) / n
+    identical = all(np.array_equal(a.T_c0_c, b.T_c0_c, equal_nan=True) for a, b in zip(plain, stored))
+    out = {"seconds_detecting": t_plain, "seconds_from_store": t_store, "speedup": t_plain / t_store,
+           "snippets": n, "length": args.length, "resolution": list(size), "identical": identical,
+           "source": str(args.data or "synthetic street")}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"orb_short, {out['source']} at {size[0]}x{size[1]}: {t_plain:.3f} s per {args.length}-frame snippet "
+              f"detecting its own features, {t_store:.3f} s from the frame store (reading included), "
+              f"{out['speedup']:.2f}x, {n} snippets; poses identical: {identical}")
+    if not identical:
+        raise SystemExit("the frame store changed orb_short's poses")
+
+
+if __name__ == "__main__":
+    main()
