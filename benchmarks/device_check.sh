@@ -8,7 +8,7 @@
 #
 # That machine has torch, numpy, OpenCV, pandas, click, matplotlib, pyyaml, pytest and pytest-xdist, but not evo
 # (only evo.core is imported, which needs none of evo's own dependencies) or the package itself. Before the call, in
-# the repository root: `echo /.whl/ >> .git/info/exclude; pip download --no-deps --only-binary=:all: -d .whl evo`,
+# the repository root (.gitignore ignores .whl): `pip download --no-deps --only-binary=:all: -d .whl evo`,
 # and carry `.whl`. The package is used from the working tree (cli/ copied to frontend_eval/cli, where
 # pyproject's package-dir puts it; the copy is ignored by git there). Without cffi there, the front-end takes its
 # torch path. Budget: about 6 minutes of the device's 10-minute limit per command.
