@@ -440,10 +440,10 @@ def _hat(v: np.ndarray) -> np.ndarray:
     return H - np.transpose(H, (0, 2, 1))
 
 
-def _ba_terms(K, R, t, Q, obs_frame, obs_pid, obs_uv, huber_px):
-    """Per observation of a point Q = (a, b, rho) (camera-0 ray (a, b, 1), inverse depth rho): residual (N, 2),
-    Huber weight (N,), Jacobians w.r.t. its camera's (rotation, translation) left increment (N, 2, 6) and w.r.t.
-    (a, b, rho) (N, 2, 3); and the total Huber cost. The point projects as R (a, b, 1) + rho t (scale-free)."""
+def _ba_residuals(K, R, t, Q, obs_frame, obs_pid, obs_uv):
+    """Per observation of a point Q = (a, b, rho) (camera-0 ray (a, b, 1), inverse depth rho) in its camera
+    (R, t): the reprojection residual (N, 2), and what the Jacobians reuse, (Rf, q, Rm = R ray, tf, Y = Rm + rho t,
+    z). The point projects as R (a, b, 1) + rho t (scale-free)."""
     Rf = R[obs_frame]
     q = Q[obs_pid]
     ray = np.stack([q[:, 0], q[:, 1], np.ones(len(q))], axis=1)
@@ -455,6 +455,22 @@ def _ba_terms(K, R, t, Q, obs_frame, obs_pid, obs_uv, huber_px):
     u = (fx * Y[:, 0] + s * Y[:, 1]) / z + K[0, 2]
     v = fy * Y[:, 1] / z + K[1, 2]
     e = np.stack([u - obs_uv[:, 0], v - obs_uv[:, 1]], axis=1)
+    return e, (Rf, q, Rm, tf, Y, z)
+
+
+def _huber_cost(e: np.ndarray, Y: np.ndarray, huber_px: float) -> float:
+    """The total Huber cost of the residuals e (N, 2) of the points in front of their camera (Y[:, 2] > 0)."""
+    norm = np.linalg.norm(e, axis=1)
+    front = Y[:, 2] > 1e-9
+    return float(np.sum(np.where(norm <= huber_px, 0.5 * norm ** 2, huber_px * (norm - 0.5 * huber_px))[front]))
+
+
+def _ba_terms(K, R, t, Q, obs_frame, obs_pid, obs_uv, huber_px):
+    """Per observation of a point Q = (a, b, rho): residual (N, 2), Huber weight (N,), Jacobians w.r.t. its
+    camera's (rotation, translation) left increment (N, 2, 6) and w.r.t. (a, b, rho) (N, 2, 3); and the total Huber
+    cost (``_ba_residuals``, ``_huber_cost``)."""
+    e, (Rf, q, Rm, tf, Y, z) = _ba_residuals(K, R, t, Q, obs_frame, obs_pid, obs_uv)
+    fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
     Jp = np.zeros((len(z), 2, 3))
     Jp[:, 0, 0], Jp[:, 0, 1], Jp[:, 0, 2] = fx / z, s / z, -(fx * Y[:, 0] + s * Y[:, 1]) / z ** 2
     Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * Y[:, 1] / z ** 2
@@ -463,8 +479,7 @@ def _ba_terms(K, R, t, Q, obs_frame, obs_pid, obs_uv, huber_px):
     norm = np.linalg.norm(e, axis=1)
     front = Y[:, 2] > 1e-9
     w = np.where(front, np.where(norm <= huber_px, 1.0, huber_px / np.maximum(norm, 1e-12)), 0.0)
-    cost = float(np.sum(np.where(norm <= huber_px, 0.5 * norm ** 2, huber_px * (norm - 0.5 * huber_px))[front]))
-    return e, w, A, B, cost
+    return e, w, A, B, _huber_cost(e, Y, huber_px)
 
 
 def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -491,7 +506,8 @@ def bundle_adjust(K: np.ndarray, Tcw: list[np.ndarray], X: np.ndarray, obs_frame
     huber = float(params.ba_huber_px)
 
     def total(R, t, X):
-        cost = _ba_terms(K, R, t, X, obs_frame, obs_pid, obs_uv, huber)[4]
+        e, parts = _ba_residuals(K, R, t, X, obs_frame, obs_pid, obs_uv)
+        cost = _huber_cost(e, parts[4], huber)
         return cost + 0.5 * (_SCALE_WEIGHT * (np.linalg.norm(t[1]) - 1.0)) ** 2
 
     lam = 1e-3
