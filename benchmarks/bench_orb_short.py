@@ -6,8 +6,9 @@ detects each frame once for the snippets that share it (what ``run`` does). On a
 
     python benchmarks/bench_orb_short.py [--json] [--data DIR --sequence NAME] [--snippets 40] [--length 5]
 
-With --json: {"seconds_detecting", "seconds_from_store" (means per snippet, reading excluded from the first and
-included in the second), "speedup", "snippets", "length", "resolution", "identical", "source"}.
+Both paths take the frames from memory (read beforehand, as ``run``'s frame cache holds them), so the figures are
+ORB's own work. With --json: {"seconds_detecting", "seconds_from_store" (means per snippet), "speedup",
+"snippets", "length", "resolution", "identical", "source"}.
 """
 
 from __future__ import annotations
@@ -51,9 +52,9 @@ def main() -> None:
         t0 = time.perf_counter()
         plain = [orb_short([grays[i] for i in range(s, s + args.length)], seq.K, params) for s in range(n)]
         t_plain = (time.perf_counter() - t0) / n
-        store = FrameStore(seq.gray, params, keep=2 * args.length)
+        store = FrameStore(grays.__getitem__, params, keep=2 * args.length)
         t0 = time.perf_counter()
-        stored = [orb_short([store.image(i) for i in range(s, s + args.length)], seq.K, params,
+        stored = [orb_short([store.uint8(i) for i in range(s, s + args.length)], seq.K, params,
                             features=[store.features(i) for i in range(s, s + args.length)]) for s in range(n)]
         t_store = (time.perf_counter() - t0) / n
     identical = all(np.array_equal(a.T_c0_c, b.T_c0_c, equal_nan=True) for a, b in zip(plain, stored))
@@ -64,7 +65,7 @@ def main() -> None:
         print(json.dumps(out))
     else:
         print(f"orb_short, {out['source']} at {size[0]}x{size[1]}: {t_plain:.3f} s per {args.length}-frame snippet "
-              f"detecting its own features, {t_store:.3f} s from the frame store (reading included), "
+              f"converting and detecting its own frames, {t_store:.3f} s from the frame store, "
               f"{out['speedup']:.2f}x, {n} snippets; poses identical: {identical}")
     if not identical:
         raise SystemExit("the frame store changed orb_short's poses")

@@ -1,10 +1,11 @@
 """A sequence's frames as a run of overlapping windows uses them, each read and ORB-detected once.
 
 Consecutive 5-frame snippets share four frames, and the multiview prior sweeps each keyframe against a window that
-overlaps the next keyframe's. Without a store every window decodes its frames again and ``orb_short`` detects their
-ORB features again: four times in five for nothing. A ``FrameStore`` keeps the most recently used frames' gray
-images and ORB features (``keep`` of them, the least recently used dropped first), so memory stays bounded over a
-whole sequence. ``detect`` is deterministic, so features from the store are the ones ``orb_short`` would detect.
+overlaps the next keyframe's. Without a store every window decodes its frames again, and ``orb_short`` converts them
+to uint8 and detects their ORB features again: four times in five for nothing. A ``FrameStore`` keeps the most
+recently used frames' gray images, their uint8 form and their ORB features (``keep`` of them, the least recently used
+dropped first), so memory stays bounded over a whole sequence. The conversion and ``detect`` are deterministic, so
+what the store hands ``orb_short`` gives the poses it would find on its own.
 """
 
 from __future__ import annotations
@@ -44,11 +45,19 @@ class FrameStore:
         """Frame i's gray image, as ``load`` returns it."""
         return self._entry(i)["image"]
 
+    def uint8(self, i: int) -> np.ndarray:
+        """Frame i's image as ``orb_short`` converts it (uint8; a float image in [0, 1] scaled by 255 and rounded):
+        what to hand ``orb_short``, which then skips the conversion."""
+        entry = self._entry(i)
+        if "uint8" not in entry:
+            entry["uint8"] = _as_uint8(entry["image"], i)
+        return entry["uint8"]
+
     def features(self, i: int) -> Features:
-        """Frame i's ORB keypoints and descriptors: ``detect`` on its image as ``orb_short`` converts it (uint8)."""
+        """Frame i's ORB keypoints and descriptors: ``detect`` on ``uint8(i)``."""
         entry = self._entry(i)
         if "features" not in entry:
-            entry["features"] = detect(_as_uint8(entry["image"], i), self.params)
+            entry["features"] = detect(self.uint8(i), self.params)
         return entry["features"]
 
     def __contains__(self, i: int) -> bool:

@@ -213,7 +213,7 @@ def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: P
         need = window(i, len(seq), params.radius)
         g = {j: grays.image(j) for j in need}
         if params.poses == "orb":
-            o, feats = {j: orb.image(j) for j in need}, {j: orb.features(j) for j in need}
+            o, feats = {j: orb.uint8(j) for j in need}, {j: orb.features(j) for j in need}
         else:
             o, feats = {}, None
         lab = label_frame(i, seq, g, o, np.asarray((orb_seq or seq).K, np.float64), params, orb_features=feats)

@@ -133,7 +133,7 @@ class MultiViewPredictor(Predictor):
         frames = self.frames(index, len(sequence))
         work, orb, orb_K = self.stores(sequence)
         grays = {j: work.image(j) for j in frames}
-        orb_grays, feats = {j: orb.image(j) for j in frames}, {j: orb.features(j) for j in frames}
+        orb_grays, feats = {j: orb.uint8(j) for j in frames}, {j: orb.features(j) for j in frames}
         label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels(), frames, feats)
         if label.inv_depth is None and (sequence.name, index) not in self.fallbacks:
             self.fallbacks[(sequence.name, index)] = label.reason

@@ -233,7 +233,7 @@ def _run_orb(ctx: Context, unit: Unit) -> UnitResult:
     for s in unit.starts:
         w = np.arange(s, s + unit.length)
         t0 = time.perf_counter()
-        images, feats = [store.image(int(i)) for i in w], [store.features(int(i)) for i in w]
+        images, feats = [store.uint8(int(i)) for i in w], [store.features(int(i)) for i in w]
         res = orb_short(images, seq.K, params, features=feats)
         seconds = time.perf_counter() - t0  # with the reading and detection of the frames new to the store
         gt, gt_rel = _gt(seq, w)

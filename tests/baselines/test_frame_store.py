@@ -65,7 +65,10 @@ def test_the_features_are_orbs_on_the_uint8_frame(street):
     params' settings, computed here directly."""
     images, _ = street
     params = OrbShortParams(n_features=500, fast_threshold=15)
-    feats = FrameStore(lambda i: images[i], params).features(1)
+    store = FrameStore(lambda i: images[i], params)
+    feats = store.features(1)
+    assert store.uint8(1).dtype == np.uint8
+    np.testing.assert_array_equal(store.uint8(1), np.round(images[1].astype(np.float64) * 255).astype(np.uint8))
     orb = cv2.ORB_create(nfeatures=500, scaleFactor=params.scale_factor, nlevels=params.n_levels, fastThreshold=15)
     kps, desc = orb.detectAndCompute(np.round(images[1].astype(np.float64) * 255).astype(np.uint8), None)
     assert len(feats) == len(kps) > 100
@@ -74,14 +77,16 @@ def test_the_features_are_orbs_on_the_uint8_frame(street):
 
 
 def test_orb_short_with_the_stores_features_is_orb_short(street):
-    """The same poses to the bit from features detected by the store as from orb_short detecting them; features
-    for the wrong number of images are refused."""
+    """The same poses to the bit from features detected by the store (and its uint8 images) as from orb_short
+    detecting them on the float frames; features for the wrong number of images are refused."""
     images, K = street
     store = FrameStore(lambda i: images[i])
     feats = [store.features(i) for i in range(L)]
     a, b = orb_short(images, K), orb_short(images, K, features=feats)
+    c = orb_short([store.uint8(i) for i in range(L)], K, features=feats)
     assert not a.failed
     np.testing.assert_array_equal(a.T_c0_c, b.T_c0_c)
-    assert a.n_points == b.n_points
+    np.testing.assert_array_equal(a.T_c0_c, c.T_c0_c)
+    assert a.n_points == b.n_points == c.n_points
     with pytest.raises(ValueError, match=r"one Features per image \(5\), got 4"):
         orb_short(images, K, features=feats[:4])
