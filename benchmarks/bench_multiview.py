@@ -17,18 +17,16 @@ import json
 import statistics
 import tempfile
 import time
-from pathlib import Path
 
 import torch
+from sequences import add_data_arguments, open_sequence
 
-from frontend_eval.datasets import open_dataset
 from frontend_eval.predictors import ConstantDepthPredictor, MultiViewParams, MultiViewPredictor
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=None, help="a dataset folder (default: a synthetic street made here)")
-    ap.add_argument("--sequence", default=None)
+    add_data_arguments(ap)
     ap.add_argument("--frames", type=int, default=8, help="keyframes timed")
     ap.add_argument("--radius", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
@@ -36,13 +34,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(args.data) if args.data else Path(tmp) / "street"
-        if args.data is None:
-            from frontend_eval.datasets.synthetic import generate
-
-            generate("street", root, frames=args.frames + 2 * args.radius, seed=9, height=128, width=416)
-        ds = open_dataset(root)
-        seq = ds.sequence(args.sequence or ds.sequence_names[0])
+        seq = open_sequence(args, tmp, args.frames + 2 * args.radius, 128, 416)
         mv = MultiViewPredictor(ConstantDepthPredictor(10.0), MultiViewParams(radius=args.radius))
         first = args.radius
         times, shares = [], []

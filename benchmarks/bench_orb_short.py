@@ -17,35 +17,24 @@ import argparse
 import json
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
+from sequences import add_data_arguments, open_sequence
+
 from frontend_eval.baselines import FrameStore, OrbShortParams, orb_short
-from frontend_eval.datasets import open_dataset
-from frontend_eval.datasets.base import image_size
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=None, help="a dataset folder (default: a synthetic street made here)")
-    ap.add_argument("--sequence", default=None)
+    add_data_arguments(ap)
     ap.add_argument("--snippets", type=int, default=40, help="consecutive snippets timed")
     ap.add_argument("--length", type=int, default=5)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(args.data) if args.data else Path(tmp) / "street"
-        if args.data is None:
-            from frontend_eval.datasets.synthetic import generate
-
-            generate("street", root, frames=args.snippets + args.length - 1, seed=9, height=370, width=1226)
-        ds = open_dataset(root)
-        name = args.sequence or ds.sequence_names[0]
-        first = ds.sequence(name)
-        images = getattr(first, "images", None)
-        size = image_size(images[0]) if images else (first.height, first.width)
-        seq = open_dataset(root, size=size).sequence(name)
+        seq = open_sequence(args, tmp, args.snippets + args.length - 1, 370, 1226, own_size=True)
+        size = (int(seq.height), int(seq.width))
         n = min(args.snippets, len(seq) - args.length + 1)
         grays = {i: seq.gray(i) for i in range(n + args.length - 1)}  # read beforehand: detection alone is timed
         params = OrbShortParams()
