@@ -21,8 +21,8 @@ __all__ = ["FrameStore"]
 
 
 class FrameStore:
-    """Frame i's gray image (``load(i)``) and its ORB features (``detect`` with ``params``), each computed once
-    while the frame is among the ``keep`` most recently used."""
+    """Frame i's gray image (``load(i)``), its uint8 form and its ORB features (``detect`` with ``params``), each
+    computed once while the frame is among the ``keep`` most recently used."""
 
     def __init__(self, load: Callable[[int], np.ndarray], params: OrbShortParams | None = None, keep: int = 16):
         if keep < 1:
