@@ -95,7 +95,7 @@ class MultiViewPredictor(Predictor):
         self.name = f"multiview:{inner.name}"
         self.needs_ground_truth = inner.needs_ground_truth
         self.fallbacks: dict[tuple[str, int], str] = {}  # (sequence, frame) -> why the sweep gave nothing
-        self._stores: tuple | None = None  # (sequence, its FrameStore at the working resolution, at ORB's)
+        self._stores: tuple | None = None  # (sequence, its stores at the working resolution and ORB's, ORB's K)
 
     def check(self, sequence: Sequence) -> None:
         """The inner predictor's check."""
