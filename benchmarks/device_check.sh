@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU checks in one call, for a machine with CUDA that cannot reach a package index (the `device` tool's):
-# the test suite with --device cuda, then the tracking, front-end and training benchmarks on the GPU, the training
-# one also on that machine's CPU, each figure as JSON under $OUT.
+# the test suite with --device cuda, then the tracking, front-end, training and multiview-prior benchmarks on the GPU,
+# the training and multiview ones also on that machine's CPU, each figure as JSON under $OUT.
 #
 #   bash benchmarks/device_check.sh            # on the GPU machine, from the repository root
 #   DEVICE=cpu TESTS=tests/test_packaging.py BATCH=8 STEPS=3 bash benchmarks/device_check.sh  # tried on a CPU
@@ -11,7 +11,7 @@
 # the repository root (.gitignore ignores .whl): `pip download --no-deps --only-binary=:all: -d .whl evo`,
 # and carry `.whl`. The package is used from the working tree (cli/ copied to frontend_eval/cli, where
 # pyproject's package-dir puts it; the copy is ignored by git there). Without cffi there, the front-end takes its
-# torch path. Budget: about 6 minutes of the device's 10-minute limit per command.
+# torch path. Budget: about 7 minutes of the device's 10-minute limit per command.
 set -uo pipefail
 DEVICE=${DEVICE:-cuda}
 OUT=${OUT:-/tmp/device_check}
@@ -53,4 +53,6 @@ step bench_tracking 60 python3 benchmarks/bench_tracking.py --device "$DEVICE" -
 step bench_frontend 60 python3 benchmarks/bench_frontend.py --device "$DEVICE" --batch "$BATCH" --json
 step bench_training 90 python3 benchmarks/bench_training.py --device "$DEVICE" --workers 0 4 --steps "$STEPS" --json
 step bench_training_cpu 90 python3 benchmarks/bench_training.py --device cpu --workers 0 4 --steps 3 --json
+step bench_multiview 45 python3 benchmarks/bench_multiview.py --device "$DEVICE" --frames 6 --json
+step bench_multiview_cpu 45 python3 benchmarks/bench_multiview.py --device cpu --frames 3 --json
 exit $status

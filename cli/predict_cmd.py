@@ -134,7 +134,7 @@ def predict(root, sequences, predictor_spec, semantic, config_path, kind, device
         changes["semantic"] = semantic
     if batch_size is not None:
         changes["batch_size"] = int(batch_size)
-    params = predictor_params(spec, cfg.predictor, network=changes)
+    params = predictor_params(spec, cfg.predictor, device, network=changes)  # multiview: its sweep on --device
     chunk = params.batch_size if is_network else int(batch_size or 8)
     predictor = make_predictor(spec, None, params=params)
     source = _source_of(predictor, params)

@@ -27,9 +27,11 @@ from .common import handle_errors, kind_option, open_sequences
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=str), required=True,
               help="Labels folder (DIR of --labels DIR).")
 @click.option("--overwrite", is_flag=True, help="Relabel every frame (default: keep frames already labelled).")
+@click.option("--device", default="cpu", show_default=True,
+              help="cpu or cuda (cuda:N): where the plane sweeps run (ORB stays on the CPU).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
-def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius, out_dir, overwrite, quiet):
+def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius, out_dir, overwrite, device, quiet):
     """Label every frame's inverse depth by plane sweep over its neighbours (7x7 ZNCC, 128 planes, the two sides'
     choices must agree) with poses from ORB features, for training a depth network on video without ground truth:
 
@@ -54,8 +56,10 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
     from frontend_eval.atomic import writable_folder
     from frontend_eval.datasets import open_dataset
     from frontend_eval.mvs.pseudo_labels import PseudoLabelParams, label_sequence, orb_resolution
+    from frontend_eval.runtime import resolve_device
     from frontend_eval.training.labels import frame_range, restrict_frames
 
+    dev = resolve_device(device)
     cfg, seqs = open_sequences(root, config_path, kind, sequences)
     params = PseudoLabelParams(radius=radius, poses=poses, sweep=cfg.predictor.multiview.sweep)
     span = frame_range(frame_spec) if frame_spec else None
@@ -75,7 +79,7 @@ def pseudo_labels(root, sequences, frame_spec, config_path, kind, poses, radius,
                    disable=quiet, dynamic_ncols=True, leave=False)
         try:
             manifest = label_sequence(seq, orb_seq, out / seq.name, params, overwrite,
-                                      progress=lambda _lab: bar.update(1))
+                                      progress=lambda _lab: bar.update(1), device=dev)
         finally:
             bar.close()
         done = manifest["frames"]

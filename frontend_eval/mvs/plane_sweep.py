@@ -5,7 +5,9 @@ confident only where two disjoint halves of the neighbours choose the same plane
 the match is strong and unique, the window is textured and the planes move the pixel far enough to tell apart.
 
 Pure functions on torch tensors; ``sweep`` is the entry point. Inverse depth is in the poses' unit (1/m with metric
-poses; ``pseudo_labels`` normalises each window so one frame-to-frame step is 1).
+poses; ``pseudo_labels`` normalises each window so one frame-to-frame step is 1). Everything runs on the device of
+the reference image: on the CPU the ZNCC window sums are OpenCV's box filter, elsewhere (a GPU) torch's avg_pool2d,
+the same sums up to float rounding.
 """
 
 from __future__ import annotations
@@ -120,10 +122,12 @@ def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tenso
     (warped (D, 1, H, W), inside (D, 1, H, W) float, source pixel positions (D, H, W, 2)), float32 (A p in float64,
     the per-plane sums and divisions in float32: the sampling grid is float32 anyway)."""
     H, W = img.shape
-    A, b = plane_homography(K.double(), T_src_ref.double())
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    dev = img.device
+    A, b = plane_homography(K.to(dev, torch.float64), T_src_ref.to(dev, torch.float64))
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64, device=dev),
+                          torch.arange(W, dtype=torch.float64, device=dev), indexing="ij")
     Ap = (A @ torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)).float()
-    q = Ap[None] + inv_depths.float()[:, None, None] * b.float()[None, :, None]  # (D, 3, HW)
+    q = Ap[None] + inv_depths.to(dev, torch.float32)[:, None, None] * b.float()[None, :, None]  # (D, 3, HW)
     z = q[:, 2]
     front = z > 1e-9
     uv = q[:, :2] / torch.where(front, z, torch.ones_like(z))[:, None]
@@ -158,11 +162,16 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
     """Plane-sweep inverse depth of ``reference`` (H, W) in [0, 1] from ``neighbours`` (each (H, W)) with the
     reference-to-neighbour poses ``T_src_ref`` (4x4, the reference camera's points into the neighbour's frame) and
     intrinsics K (3x3, this resolution); ``halves``: two disjoint lists of neighbour indices for the consistency
-    check. ValueError on malformed input."""
+    check. Runs on the reference's device (the neighbours must be on it; K and the poses are moved there), and
+    returns its maps there. ValueError on malformed input."""
     p = PlaneSweepParams() if params is None else params
     if reference.ndim != 2 or any(n.shape != reference.shape for n in neighbours):
         raise ValueError(f"the reference and its neighbours must be (H, W) images of one size (got "
                          f"{tuple(reference.shape)} and {[tuple(n.shape) for n in neighbours]})")
+    dev = reference.device
+    if any(n.device != dev for n in neighbours):
+        raise ValueError(f"the neighbours must be on the reference's device {dev} (got "
+                         f"{sorted({str(n.device) for n in neighbours})})")
     if len(neighbours) != len(T_src_ref) or len(neighbours) < 2:
         raise ValueError(f"need at least 2 neighbours with one pose each (got {len(neighbours)} images and "
                          f"{len(T_src_ref)} poses)")
@@ -170,7 +179,8 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
     if not a or not b or set(a) & set(b) or not set(a) | set(b) <= set(range(len(neighbours))):
         raise ValueError(f"halves {halves} must be two non-empty disjoint lists of neighbour indices")
     H, W = reference.shape
-    planes = p.inv_depths()
+    planes = p.inv_depths().to(dev)
+    K = K.to(dev)
     D = len(planes)
     ref = reference.float()[None, None]
     ref_mean = box_mean(ref, p.window)
@@ -179,10 +189,11 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
     # neighbours' are the groups' sums
     rest = [n for n in range(len(neighbours)) if n not in a and n not in b]
     group = {n: g for g, members in enumerate((a, b, rest)) for n in members}
-    sums = torch.zeros(3 if rest else 2, D, H, W)
+    sums = torch.zeros(3 if rest else 2, D, H, W, device=dev)
     counts = torch.zeros_like(sums)
-    sweep_px = torch.zeros(H, W)
+    sweep_px = torch.zeros(H, W, device=dev)
     for n, (img, T) in enumerate(zip(neighbours, T_src_ref)):
+        T = T.to(dev)
         ends = warp_to_reference(img, K, T, planes[[0, -1]])[2]
         sweep_px = torch.maximum(sweep_px, (ends[1] - ends[0]).norm(dim=-1))
         for s in range(0, D, p.plane_chunk):
@@ -196,7 +207,7 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
     best_all = mean_all.argmax(0)  # (H, W)
     best_a, best_b = (_mean_score(sums[g], counts[g]).argmax(0) for g in (0, 1))
     score_all = mean_all.gather(0, best_all[None])[0]
-    idx = torch.arange(D)[:, None, None]
+    idx = torch.arange(D, device=dev)[:, None, None]
     far = (idx - best_all[None]).abs() > 3
     second = mean_all.masked_fill(~far, -2.0).amax(0)
     disagree = (best_a - best_b).abs().float()

@@ -123,10 +123,11 @@ def _window_poses(frames: list[int], seq: Sequence, orb_images, orb_K, params: P
 
 
 def label_frame(index: int, seq: Sequence, grays, orb_images, orb_K, params: PseudoLabelParams,
-                frames: list[int] | None = None, orb_features=None) -> FrameLabel:
+                frames: list[int] | None = None, orb_features=None, device: torch.device | str = "cpu") -> FrameLabel:
     """Frame ``index``'s pseudo-label: grays[i] are the frames at the label resolution (seq.K), orb_images[i] at
     the resolution of orb_K; ``frames``: the window swept over, ``index`` among them (default: ``window``);
-    orb_features[i]: frame i's ORB features, detected with params.orb on orb_images[i] (None: detected here)."""
+    orb_features[i]: frame i's ORB features, detected with params.orb on orb_images[i] (None: detected here);
+    ``device``: where the plane sweep runs (ORB stays on the CPU)."""
     start = time.perf_counter()
     frames = window(index, len(seq), params.radius) if frames is None else list(frames)
     if index not in frames:
@@ -149,14 +150,15 @@ def label_frame(index: int, seq: Sequence, grays, orb_images, orb_K, params: Pse
         t = t.copy()
         t[:3, 3] /= step
         T_unit.append(torch.from_numpy(t))
-    out = sweep(torch.from_numpy(grays[index]), [torch.from_numpy(grays[frames[k]]) for k in others],
+    out = sweep(torch.from_numpy(grays[index]).to(device),
+                [torch.from_numpy(grays[frames[k]]).to(device) for k in others],
                 torch.from_numpy(np.asarray(seq.K, np.float64)), T_unit, _halves(offsets), params.sweep)
-    conf = out.confident.numpy()
+    conf = out.confident.cpu().numpy()
     share = float(conf.mean())
     if share < params.min_confident:
         return FrameLabel(index, None, None, f"only {share:.1%} of its pixels are confident (need "
                                              f"{params.min_confident:.0%})", step, time.perf_counter() - start)
-    inv = out.inv_depth.numpy().astype(np.float64)
+    inv = out.inv_depth.cpu().numpy().astype(np.float64)
     if params.poses == "ground-truth":
         inv = inv / step  # back to 1/m
     return FrameLabel(index, fill(inv.astype(np.float32), conf), conf, "", step, time.perf_counter() - start)
@@ -185,11 +187,12 @@ def unlabelled_frames(folder: str | Path) -> dict[int, str]:
 
 
 def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: PseudoLabelParams,
-                   overwrite: bool = False, progress: Callable[[FrameLabel], None] | None = None) -> dict:
+                   overwrite: bool = False, progress: Callable[[FrameLabel], None] | None = None,
+                   device: torch.device | str = "cpu") -> dict:
     """Pseudo-label every valid frame of ``seq`` (``restrict_frames`` narrows them) into ``out`` (the sequence's
-    folder) and return the manifest; ``orb_seq``: the same sequence at the resolution ORB runs at (None: ``seq``'s).
-    Frames the manifest already records with the same parameters are kept unless ``overwrite``; a manifest of other
-    parameters is a DataError naming it (pass overwrite)."""
+    folder) and return the manifest; ``orb_seq``: the same sequence at the resolution ORB runs at (None: ``seq``'s);
+    ``device``: where the plane sweeps run. Frames the manifest already records with the same parameters are kept
+    unless ``overwrite``; a manifest of other parameters is a DataError naming it (pass overwrite)."""
     from ..predictors.files import save_npy
 
     out.mkdir(parents=True, exist_ok=True)
@@ -199,7 +202,8 @@ def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: P
     if old is not None and old.get("source") != source:
         raise DataError(out / MANIFEST, "holds pseudo-labels made with other parameters or at another resolution: "
                                         "pass --overwrite to replace them, or choose another --out")
-    manifest = {"sequence": seq.name, "dataset": str(seq.root), "source": source, "complete": False,
+    manifest = {"sequence": seq.name, "dataset": str(seq.root), "source": source, "device": str(device),
+                "complete": False,
                 "frames": dict(old["frames"]) if old else {}}
     todo = [int(i) for i in np.flatnonzero(np.asarray(seq.valid, bool))]
     keep = 2 * (2 * params.radius + 1)  # the window and the next one's
@@ -216,7 +220,8 @@ def label_sequence(seq: Sequence, orb_seq: Sequence | None, out: Path, params: P
             o, feats = {j: orb.uint8(j) for j in need}, {j: orb.features(j) for j in need}
         else:
             o, feats = {}, None
-        lab = label_frame(i, seq, g, o, np.asarray((orb_seq or seq).K, np.float64), params, orb_features=feats)
+        lab = label_frame(i, seq, g, o, np.asarray((orb_seq or seq).K, np.float64), params, orb_features=feats,
+                          device=device)
         lab.seconds = time.perf_counter() - t0  # with the reading and ORB detection of the frames new to the store
         if lab.inv_depth is not None:
             save_npy(out / f"{i:06d}_conf.npy", lab.confident.astype(np.float32))

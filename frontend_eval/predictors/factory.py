@@ -53,10 +53,11 @@ def predictor_params(spec: str, config, device: str | None = None, network: dict
     """The parameters the predictor of ``spec`` takes from ``config`` (a ``PredictorConfig``): the error levels of
     simulated / sensor, the network options of network:CKPT (with the fields in ``network`` replaced, and running
     on ``device`` where they name no device), for multiview:PREDICTOR {"multiview": its options, "inner": the inner
-    predictor's}, else None. ConfigError on a bad spec."""
+    predictor's, "device": ``device``, where its plane sweep runs}, else None. ConfigError on a bad spec."""
     kind, arg = _parse(spec)
     if kind == PredictorKind.MULTIVIEW:
-        return {"multiview": config.multiview, "inner": predictor_params(_inner(arg), config, device, network)}
+        return {"multiview": config.multiview, "inner": predictor_params(_inner(arg), config, device, network),
+                "device": None if device is None else str(device)}
     if kind == PredictorKind.SIMULATED:
         return config.simulated
     if kind == PredictorKind.SENSOR:
@@ -97,7 +98,7 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
     ``params``: SimulatedPredictorParams / SensorPredictorParams / NetworkPredictorParams or a dict of their
     fields (``predictor_params`` gives the configuration's); for files:DIR a dict of FilesPredictor options
     (``mask_from_conf``); for multiview:PREDICTOR a dict {"multiview": MultiViewParams or a dict of its fields,
-    "inner": the inner predictor's params}.
+    "inner": the inner predictor's params, "device": where the plane sweep runs (cpu, cuda, cuda:N; None: cpu)}.
     """
     kind, arg = _parse(spec)
     if kind == PredictorKind.SIMULATED:
@@ -116,14 +117,15 @@ def make_predictor(spec: str, sequence: Sequence | None = None, params=None) -> 
         predictor = ConstantDepthPredictor(parse_depth(arg.strip()))
     elif kind == PredictorKind.MULTIVIEW:
         inner_spec, opts = _inner(arg), dict(params or {})
-        unknown = sorted(set(opts) - {"multiview", "inner"})
+        unknown = sorted(set(opts) - {"multiview", "inner", "device"})
         if unknown:
             raise ConfigError(f"unknown multiview predictor option(s): {', '.join(unknown)} (allowed: multiview, "
-                              "inner)")
+                              "inner, device)")
         mv = opts.get("multiview") or MultiViewParams()
         if isinstance(mv, dict):
             mv = from_dict(MultiViewParams, mv, source="multiview predictor options", prefix="multiview.")
-        predictor = MultiViewPredictor(make_predictor(inner_spec, None, params=opts.get("inner")), mv)
+        predictor = MultiViewPredictor(make_predictor(inner_spec, None, params=opts.get("inner")), mv,
+                                       opts.get("device"))
     else:  # NetworkPredictor rejects an empty path itself
         predictor = _network(arg.strip(), NetworkPredictorParams.from_any(params))
     if sequence is not None:

@@ -13,7 +13,8 @@ waits ``radius`` frames after a keyframe before it has its prior (as a delayed-k
 sees the frames that the keyframe is then tracked against; ``past`` takes the 2 ``radius`` frames before the keyframe,
 what an online front-end has already seen, so the posterior update measures from frames the prior never saw. Where
 the window's ORB poses fail or too few pixels are confident (or, ``past``, the sequence has started too recently), the
-frame falls back to the inner prediction with ``sigma_filled`` everywhere (a warning names the frame and why).
+frame falls back to the inner prediction with ``sigma_filled`` everywhere (a warning names the frame and why). The
+sweep runs on the predictor's device (``run --device cuda``: the GPU); ORB and its bundle adjustment on the CPU.
 """
 
 from __future__ import annotations
@@ -89,9 +90,12 @@ def combine(inner: FramePrediction, label: FrameLabel, params: MultiViewParams) 
 class MultiViewPredictor(Predictor):
     """``multiview:INNER``: ``combine`` of the inner predictor's prediction and the keyframe's plane sweep."""
 
-    def __init__(self, inner: Predictor, params: MultiViewParams | None = None):
+    def __init__(self, inner: Predictor, params: MultiViewParams | None = None, device: str | None = None):
+        from ..runtime import resolve_device
+
         self.inner = inner
         self.params = params or MultiViewParams()
+        self.device = resolve_device(device or "cpu")  # where the plane sweep runs (ORB stays on the CPU)
         self.name = f"multiview:{inner.name}"
         self.needs_ground_truth = inner.needs_ground_truth
         self.fallbacks: dict[tuple[str, int], str] = {}  # (sequence, frame) -> why the sweep gave nothing
@@ -134,7 +138,8 @@ class MultiViewPredictor(Predictor):
         work, orb, orb_K = self.stores(sequence)
         grays = {j: work.image(j) for j in frames}
         orb_grays, feats = {j: orb.uint8(j) for j in frames}, {j: orb.features(j) for j in frames}
-        label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels(), frames, feats)
+        label = label_frame(index, sequence, grays, orb_grays, orb_K, self.params.labels(), frames, feats,
+                            self.device)
         if label.inv_depth is None and (sequence.name, index) not in self.fallbacks:
             self.fallbacks[(sequence.name, index)] = label.reason
             warnings.warn(f"{self.name}: frame {index} of {sequence.name!r} has the inner prediction only "

@@ -190,3 +190,62 @@ def test_the_sweep_with_true_poses_recovers_a_rendered_streets_depth(street):
     assert ok.mean() > 0.15
     rel = np.abs(step / out.inv_depth.numpy()[ok] / depth[ok] - 1)
     assert np.median(rel) < 0.03
+
+
+def _street_sweep(street, device="cpu"):
+    """Frame 2 of the street swept against frames 0, 1, 3, 4 with their true poses (one frame step = 1), on device."""
+    r, nb = 2, [0, 1, 3, 4]
+    poses = [torch.from_numpy(np.linalg.inv(street.poses[n]) @ street.poses[r]) for n in nb]
+    step = float(np.median([np.linalg.norm(poses[i][:3, 3]) for i in (1, 2)]))
+    for T in poses:
+        T[:3, 3] /= step
+    return sweep(torch.from_numpy(street.gray(r)).to(device), [torch.from_numpy(street.gray(n)).to(device) for n in nb],
+                 torch.from_numpy(np.asarray(street.K, np.float64)), poses, ([0, 1], [2, 3]))
+
+
+def test_the_sweep_off_the_cpu_box_sums_by_avg_pool2d_as_the_cpu_does_by_opencv(street, monkeypatch):
+    """Off the CPU (a GPU) the ZNCC window means are torch's avg_pool2d, not OpenCV's box filter. Run here with that
+    path forced, the sweep chooses the same planes: the two box means agree to float rounding, so at most a
+    handful of near-tied pixels change confidence, and the inverse depths of the pixels both call confident agree to
+    a twentieth of the plane spacing (the rounding moves only the parabola's sub-plane offset)."""
+    import torch.nn.functional as F
+
+    from frontend_eval.mvs import plane_sweep
+
+    cpu = _street_sweep(street)
+    x = torch.rand(3, 1, 20, 30)
+    assert torch.allclose(F.avg_pool2d(x, 7, stride=1, padding=3, count_include_pad=False), box_mean(x, 7),
+                          atol=1e-6)
+    monkeypatch.setattr(plane_sweep, "box_mean", lambda t, w: F.avg_pool2d(t, w, stride=1, padding=w // 2,
+                                                                          count_include_pad=False))
+    pooled = _street_sweep(street)
+    same = cpu.confident == pooled.confident
+    assert same.float().mean() > 0.999
+    both = cpu.confident & pooled.confident
+    p = PlaneSweepParams()
+    spacing = (p.max_inv_depth - p.min_inv_depth) / (p.planes - 1)
+    assert both.float().mean() > 0.15
+    assert (cpu.inv_depth[both] - pooled.inv_depth[both]).abs().max() < 0.05 * spacing
+
+
+def test_the_sweep_refuses_neighbours_on_another_device_than_the_reference():
+    img = torch.rand(30, 40)
+    T = _pose([1, 0, 0])
+    with pytest.raises(ValueError, match="reference's device cpu"):
+        sweep(img, [img, torch.rand(30, 40, device="meta")], K, [T, T], ([0], [1]))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (run the suite with one to check)")
+def test_the_sweep_on_a_gpu_gives_the_cpu_sweep(street):
+    """On CUDA the sweep returns its maps on the GPU, and they are the CPU's to float rounding (its sampling and
+    sums round differently, so a near tie may pick the neighbouring plane: within one spacing everywhere, a twentieth
+    of it on 99.9 % of the pixels)."""
+    cpu, gpu = _street_sweep(street), _street_sweep(street, "cuda")
+    assert gpu.inv_depth.device.type == "cuda" and gpu.confident.device.type == "cuda"
+    same = cpu.confident == gpu.confident.cpu()
+    assert same.float().mean() > 0.999
+    both = cpu.confident & gpu.confident.cpu()
+    p = PlaneSweepParams()
+    spacing = (p.max_inv_depth - p.min_inv_depth) / (p.planes - 1)
+    diff = (cpu.inv_depth[both] - gpu.inv_depth.cpu()[both]).abs()
+    assert diff.max() < spacing and (diff < 0.05 * spacing).float().mean() > 0.999

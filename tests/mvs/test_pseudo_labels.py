@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
 from frontend_eval.cli.main import main
 
@@ -62,6 +63,7 @@ def test_orb_pose_labels_match_the_rendered_depth_up_to_scale(street, labelled):
     folder = out / seq.name
     manifest = json.loads((folder / MANIFEST).read_text())
     assert manifest["complete"] and sorted(manifest["frames"], key=int) == ["1", "2", "3"]
+    assert manifest["device"] == "cpu"  # where the sweeps ran (--device; not part of the labels' parameters)
     assert "labelled" in res.output
     for i in (1, 2, 3):
         if manifest["frames"][str(i)]["reason"]:
@@ -146,6 +148,14 @@ def test_the_configs_sweep_knobs_make_the_labels(street, labelled, tmp_path):
     res = CliRunner().invoke(main, ["pseudo-labels", "--data", str(street), "--out", str(tmp_path / "bad"),
                                     "--config", str(bad), "--quiet"])
     assert res.exit_code == 2 and "plane" in res.output
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal where no CUDA device is present")
+def test_a_cuda_device_that_is_absent_is_refused_before_any_frame_is_labelled(tmp_path, street):
+    out = tmp_path / "o"
+    res = CliRunner().invoke(main, ["pseudo-labels", "--data", str(street), "--out", str(out), "--config",
+                                    "synthetic", "--device", "cuda", "--quiet"])
+    assert res.exit_code == 2 and "no CUDA device" in res.output and not out.exists()
 
 
 def test_ground_truth_poses_on_a_sequence_without_them_is_refused(tmp_path, street):

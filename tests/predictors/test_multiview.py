@@ -182,6 +182,32 @@ def test_the_spec_the_config_and_the_fingerprint(street):
     assert predictor_fingerprint("multiview:constant:1", street, {"inner": None}) == {"multiview": None}
 
 
+def test_the_sweep_runs_on_the_commands_device():
+    """--device reaches the multiview predictor's sweep (and its inner network); no device is the CPU; a CUDA device
+    that is not there is a ConfigError naming it, before anything runs."""
+    cfg = load_config()
+    assert predictor_params("multiview:constant:7", cfg.predictor, device="cpu")["device"] == "cpu"
+    assert predictor_params("multiview:constant:7", cfg.predictor)["device"] is None
+    p = make_predictor("multiview:constant:7", params=predictor_params("multiview:constant:7", cfg.predictor, "cpu"))
+    assert p.device == torch.device("cpu")
+    assert make_predictor("multiview:constant:7").device == torch.device("cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="'cuda' asked for but no CUDA device"):
+            make_predictor("multiview:constant:7", params={"device": "cuda"})
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (run the suite with one to check)")
+def test_the_prior_swept_on_a_gpu_is_the_cpus(street):
+    """The same keyframe's prior with the sweep on CUDA: the same measured pixels to a handful, the same inverse
+    depth to float rounding."""
+    cpu = MultiViewPredictor(ConstantDepthPredictor(10.0)).predict_frame(street, 2)
+    gpu = MultiViewPredictor(ConstantDepthPredictor(10.0), device="cuda").predict_frame(street, 2)
+    measured = cpu.sigma_ratio == np.float32(0.03)
+    assert (measured == (gpu.sigma_ratio == np.float32(0.03))).mean() > 0.999
+    both = measured & (gpu.sigma_ratio == np.float32(0.03))
+    assert np.median(np.abs(gpu.inv_depth[both] / cpu.inv_depth[both] - 1)) < 1e-4
+
+
 def test_a_per_pixel_sigma_ratio_sets_the_keyframe_priors_width():
     """σ0 = r(p)·μ0 pixel by pixel where the prediction has sigma_ratio; the config's one ratio otherwise."""
     mu0 = torch.tensor([[[0.2, 0.5], [1.0, 2.0]]])
