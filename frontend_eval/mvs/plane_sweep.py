@@ -7,7 +7,9 @@ the match is strong and unique, the window is textured and the planes move the p
 Pure functions on torch tensors; ``sweep`` is the entry point. Inverse depth is in the poses' unit (1/m with metric
 poses; ``pseudo_labels`` normalises each window so one frame-to-frame step is 1). Everything runs on the device of
 the reference image: on the CPU the ZNCC window sums are OpenCV's box filter, elsewhere (a GPU) torch's avg_pool2d,
-the same sums up to float rounding.
+the same sums up to float rounding. On the CPU, where the package's C kernels load (``frontend_eval.native``), two
+of them do each plane's sampling grid and its scores, the same float operations as the torch code in fewer passes
+over memory (tests/native check the two give the same numbers).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .. import native
 from ..validation import check_rules
 
 __all__ = ["PlaneSweepParams", "SweepResult", "box_mean", "plane_homography", "sweep", "warp_to_reference",
@@ -103,17 +106,29 @@ def box_mean(x: torch.Tensor, window: int) -> torch.Tensor:
 
 def zncc(ref: torch.Tensor, ref_mean: torch.Tensor, ref_var: torch.Tensor, img: torch.Tensor, window: int,
          eps: float = 1e-8) -> torch.Tensor:
-    """ZNCC(p) = cov(r, s) / sqrt(var r var s) over each pixel's window; ref (1, 1, H, W), img (N, 1, H, W)."""
+    """ZNCC(p) = cov(r, s) / sqrt(var r var s) over each pixel's window; ref (1, 1, H, W), img (N, 1, H, W). The
+    square root is the correctly rounded one (taken in float64), as the C kernels' is: torch's float32 one on the
+    CPU (torch 2.13's build) is 1 ulp off for about a fifth of its inputs."""
     m = box_mean(img, window)
     var = (box_mean(img * img, window) - m * m).clamp_min(0)
     cov = box_mean(img * ref, window) - m * ref_mean
-    return cov / torch.sqrt(ref_var * var + eps)
+    return cov / torch.sqrt((ref_var * var + eps).double()).float()
 
 
 def plane_homography(K: torch.Tensor, T_src_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(A, b) with source pixel ~ A p + rho b for reference pixel p at inverse depth rho: A = K R K^-1, b = K t."""
     R, t = T_src_ref[:3, :3], T_src_ref[:3, 3]
     return K @ R @ torch.linalg.inv(K), K @ t
+
+
+def _source_rays(K: torch.Tensor, T_src_ref: torch.Tensor, H: int, W: int, dev: torch.device
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(A p (3, H·W), b) float32 on dev for every reference pixel p = (u, v, 1) (plane_homography, in float64):
+    the source pixel of p at inverse depth rho is A p + rho b."""
+    A, b = plane_homography(K.to(dev, torch.float64), T_src_ref.to(dev, torch.float64))
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64, device=dev),
+                          torch.arange(W, dtype=torch.float64, device=dev), indexing="ij")
+    return (A @ torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)).float(), b.float()
 
 
 def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tensor, inv_depths: torch.Tensor
@@ -123,11 +138,8 @@ def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tenso
     the per-plane sums and divisions in float32: the sampling grid is float32 anyway)."""
     H, W = img.shape
     dev = img.device
-    A, b = plane_homography(K.to(dev, torch.float64), T_src_ref.to(dev, torch.float64))
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64, device=dev),
-                          torch.arange(W, dtype=torch.float64, device=dev), indexing="ij")
-    Ap = (A @ torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)).float()
-    q = Ap[None] + inv_depths.to(dev, torch.float32)[:, None, None] * b.float()[None, :, None]  # (D, 3, HW)
+    Ap, b = _source_rays(K, T_src_ref, H, W, dev)
+    q = Ap[None] + inv_depths.to(dev, torch.float32)[:, None, None] * b[None, :, None]  # (D, 3, HW)
     z = q[:, 2]
     front = z > 1e-9
     uv = q[:, :2] / torch.where(front, z, torch.ones_like(z))[:, None]
@@ -137,6 +149,19 @@ def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tenso
     src = img[None, None].float().expand(len(inv_depths), 1, H, W)
     warped = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
     return warped, inside[:, None].float(), uv.reshape(-1, 2, H, W).permute(0, 2, 3, 1)
+
+
+def _native_scores(img, K, T, planes, ref, ref_mean, ref_var, window: int, sums, counts) -> None:
+    """sweep's loop body for one neighbour and a chunk of planes by the C kernels (CPU): warp_to_reference's grid
+    (native.sweep_grid), torch's grid_sample, then zncc and the whole-window test added to sums and counts
+    (native.sweep_scores)."""
+    H, W = img.shape
+    Ap, b = _source_rays(K, T, H, W, img.device)
+    grid, inside = native.sweep_grid(Ap, b, planes.float(), H, W)
+    src = img[None, None].float().expand(len(planes), 1, H, W)
+    warped = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    native.sweep_scores(ref[0, 0], ref_mean[0, 0], ref_var[0, 0], warped, inside, _box_count(H, W, window), window,
+                        1e-8, sums, counts)
 
 
 def _mean_score(sums: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
@@ -192,16 +217,22 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
     sums = torch.zeros(3 if rest else 2, D, H, W, device=dev)
     counts = torch.zeros_like(sums)
     sweep_px = torch.zeros(H, W, device=dev)
+    kernels = dev.type == "cpu" and native.available()  # the C kernels: the same numbers, in fewer passes
     for n, (img, T) in enumerate(zip(neighbours, T_src_ref)):
         T = T.to(dev)
         ends = warp_to_reference(img, K, T, planes[[0, -1]])[2]
         sweep_px = torch.maximum(sweep_px, (ends[1] - ends[0]).norm(dim=-1))
         for s in range(0, D, p.plane_chunk):
-            warped, inside, _ = warp_to_reference(img, K, T, planes[s : s + p.plane_chunk])
+            chunk = slice(s, s + p.plane_chunk)
+            if kernels:
+                _native_scores(img, K, T, planes[chunk], ref, ref_mean, ref_var, p.window, sums[group[n], chunk],
+                               counts[group[n], chunk])
+                continue
+            warped, inside, _ = warp_to_reference(img, K, T, planes[chunk])
             score = zncc(ref, ref_mean, ref_var, warped, p.window)[:, 0]
             ok = box_mean(inside, p.window)[:, 0] > 0.999  # the whole window lands inside the neighbour
-            sums[group[n], s : s + p.plane_chunk] += torch.where(ok, score, torch.zeros_like(score))
-            counts[group[n], s : s + p.plane_chunk] += ok
+            sums[group[n], chunk] += torch.where(ok, score, torch.zeros_like(score))
+            counts[group[n], chunk] += ok
     count_all = counts.sum(0)
     mean_all = _mean_score(sums.sum(0), count_all)
     best_all = mean_all.argmax(0)  # (H, W)

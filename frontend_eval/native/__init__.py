@@ -4,9 +4,10 @@ cffi.
 Eager torch on a CPU streams every intermediate image through memory (each op is one pass), and the alignment's
 controller pays a host round trip per iteration; the kernels in ``kernels.c`` do the same arithmetic in one pass
 per pixel, and run whole steps (the pyramid, the coarse-to-fine alignment, the depth search, the posterior update)
-in one call per batch. They are optional: where no C compiler, no Python headers or no cffi is found, where the
-build fails, or with ``FRONTEND_EVAL_NATIVE=0`` in the environment, the front-end runs its torch code (the
-reference, and the path on GPUs) and ``status()`` says why. tests/native/test_kernels.py checks that both paths give
+in one call per batch; two more do the multiview prior's plane sweep (its sampling grids and its scores). They are
+optional: where no C compiler, no Python headers or no cffi is found, where the build fails, or with
+``FRONTEND_EVAL_NATIVE=0`` in the environment, the front-end and the sweep run their torch code (the reference, and
+the path on GPUs) and ``status()`` says why. tests/native/test_kernels.py checks that both paths give
 the same numbers.
 
 One interface: ``kernels.h`` declares every kernel and its parameter struct once; ``kernels.c`` includes it, and
@@ -28,9 +29,9 @@ Modules: build (compile, cache), loader (load once, switch off, status), kernels
 
 from __future__ import annotations
 
-from .kernels import (PyramidLevel, align, argmax_classes, depth_search, posterior, pyramid, symmetric_9x9, tau2,
-                      track_level)
+from .kernels import (PyramidLevel, align, argmax_classes, depth_search, posterior, pyramid, sweep_grid, sweep_scores,
+                      symmetric_9x9, tau2, track_level)
 from .loader import available, disabled, lib, status, threads
 
 __all__ = ["PyramidLevel", "align", "argmax_classes", "available", "depth_search", "disabled", "lib", "posterior",
-           "pyramid", "status", "symmetric_9x9", "tau2", "threads", "track_level"]
+           "pyramid", "status", "sweep_grid", "sweep_scores", "symmetric_9x9", "tau2", "threads", "track_level"]

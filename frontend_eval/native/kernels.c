@@ -1,8 +1,8 @@
 /* CPU kernels of the front-end's steps, compiled on first use by frontend_eval/native/build.py: the alignment
    pyramid (fe_pyramid), one evaluation of the alignment at a level (fe_track_level) and the whole coarse-to-fine
    Gauss-Newton / LM controller built on it (fe_align), the per-pixel depth search with tau^2 (fe_depth_search;
-   fe_tau2 alone), the Gaussian x Beta posterior update (fe_posterior) and the keyframe's class labels
-   (fe_argmax_classes). Their interface (prototypes and parameter structs) is kernels.h, included here so that the
+   fe_tau2 alone), the Gaussian x Beta posterior update (fe_posterior), the keyframe's class labels
+   (fe_argmax_classes) and the multiview prior's plane sweep (fe_sweep_grid, fe_sweep_scores). Their interface (prototypes and parameter structs) is kernels.h, included here so that the
    compiler checks every definition against the declarations the Python side is compiled with.
 
    Each function is the equivalent of a chain of eager torch ops (and, for fe_align, of the Python controller) in
@@ -1438,4 +1438,212 @@ int fe_argmax_classes(int C, size_t N, const float *p, float *best, unsigned cha
 {
     argmax_planes(C, N, p, best, out);
     return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------------------------
+   The plane sweep (frontend_eval.mvs.plane_sweep): fe_sweep_grid mirrors warp_to_reference's grid (the sampling
+   itself stays torch's grid_sample), fe_sweep_scores the loop body of sweep (zncc over box_mean window means, the
+   whole-window-inside test, the sums and counts). The float32 operations are torch's, one for one and in its order
+   (a Python scalar taken as float32, as torch takes it). The window sums are float64 sums of the float32 values
+   rounded once to float32, as OpenCV's box filter does for float32 images (it sums in float64): where the float64
+   sums are exact, as they are for intensities in [0, 1], they are the box filter's to the bit. */
+
+typedef struct {
+    int D, H, W;
+    const float *Ap, *b, *planes;
+    float *grid, *inside;
+    int next;
+} sweep_grid_args;
+
+HOT static void sweep_grid_plane(const sweep_grid_args *A, int d)
+{
+    const size_t N = (size_t)A->H * A->W;
+    const float rho = A->planes[d], b0 = rho * A->b[0], b1 = rho * A->b[1], b2 = rho * A->b[2];
+    const float sx = (float)(2.0 / (A->W - 1)), sy = (float)(2.0 / (A->H - 1)), min_z = (float)1e-9;
+    const float *A0 = A->Ap, *A1 = A->Ap + N, *A2 = A->Ap + 2 * N;
+    float *g = A->grid + 2 * N * (size_t)d, *in = A->inside + N * (size_t)d;
+#pragma GCC ivdep
+    for (size_t p = 0; p < N; ++p) {
+        const float q0 = A0[p] + b0, q1 = A1[p] + b1, z = A2[p] + b2;
+        const int front = z > min_z;
+        const float den = front ? z : 1.0f;
+        const float gx = (q0 / den) * sx - 1.0f, gy = (q1 / den) * sy - 1.0f;
+        const int ok = front & (fabsf(gx) <= 1.0f) & (fabsf(gy) <= 1.0f);
+        g[2 * p] = ok ? gx : 2.0f;
+        g[2 * p + 1] = ok ? gy : 2.0f;
+        in[p] = ok ? 1.0f : 0.0f;
+    }
+}
+
+static void *sweep_grid_thread(void *v)
+{
+    sweep_grid_args *A = (sweep_grid_args *)v;
+    for (;;) {
+        const int d = __atomic_fetch_add(&A->next, 1, __ATOMIC_RELAXED);
+        if (d >= A->D)
+            break;
+        sweep_grid_plane(A, d);
+    }
+    return NULL;
+}
+
+/* kernels.h. */
+int fe_sweep_grid(int D, int H, int W, const float *Ap, const float *b, const float *planes, int nthreads,
+                  float *grid, float *inside)
+{
+    sweep_grid_args A = {D, H, W, Ap, b, planes, grid, inside, 0};
+    run_workers(sweep_grid_thread, &A, nthreads, D);
+    return 0;
+}
+
+typedef struct {
+    int D, H, W, r;
+    const float *ref, *ref_mean, *ref_var, *warped, *inside, *count;
+    float eps;
+    float *sums, *counts;
+    int next, failed;
+} sweep_scores_args;
+
+#define SWEEP_CH 4 /* the window sums: the sample, its square, its product with the reference, inside */
+
+/* v where ok, else +0 (torch.where(ok, v, 0)), as a bit mask: a select the vectoriser takes under -ftrapping-math. */
+static inline float keep_if(float v, int ok)
+{
+    uint32_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    bits &= (uint32_t)0 - (uint32_t)(ok != 0);
+    memcpy(&v, &bits, sizeof v);
+    return v;
+}
+
+/* The horizontal window sums of one plane's four channels, row by row: hs (4,H,W) float64; pad (W + 2r) float64
+   scratch, a row with r zeros on each side (the window's part off the image adds nothing). */
+HOT static void sweep_row_sums(const sweep_scores_args *A, const float *w, const float *in, double *hs, double *pad)
+{
+    const int H = A->H, W = A->W, r = A->r;
+    const size_t N = (size_t)H * W;
+    memset(pad, 0, sizeof(double) * (W + 2 * r));
+    double *row = pad + r;
+    for (int y = 0; y < H; ++y) {
+        const float *wr = w + (size_t)y * W, *rr = A->ref + (size_t)y * W, *ir = in + (size_t)y * W;
+        for (int c = 0; c < SWEEP_CH; ++c) {
+            if (c == 0) {
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    row[x] = (double)wr[x];
+            } else if (c == 1) {
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    row[x] = (double)(wr[x] * wr[x]);
+            } else if (c == 2) {
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    row[x] = (double)(wr[x] * rr[x]);
+            } else {
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    row[x] = (double)ir[x];
+            }
+            double *h = hs + c * N + (size_t)y * W;
+#pragma GCC ivdep
+            for (int x = 0; x < W; ++x)
+                h[x] = pad[x];
+            for (int k = 1; k <= 2 * r; ++k) {
+                const double *src = pad + k;
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    h[x] += src[x];
+            }
+        }
+    }
+}
+
+/* One plane: the vertical window sums of hs (a running float64 column sum), then torch's float32 chain; col
+   (4 W + 2 W + 2r) float64 scratch. */
+HOT static void sweep_scores_plane(const sweep_scores_args *A, int d, double *hs, double *col)
+{
+    const int H = A->H, W = A->W, r = A->r;
+    const size_t N = (size_t)H * W;
+    const float *w = A->warped + N * (size_t)d, *in = A->inside + N * (size_t)d;
+    float *sums = A->sums + N * (size_t)d, *counts = A->counts + N * (size_t)d;
+    const float eps = A->eps, full = 0.999f;
+    sweep_row_sums(A, w, in, hs, col + SWEEP_CH * W);
+    memset(col, 0, sizeof(double) * SWEEP_CH * W);
+    for (int y = 0; y < r && y < H; ++y)
+        for (int c = 0; c < SWEEP_CH; ++c) {
+            const double *h = hs + c * N + (size_t)y * W;
+            double *cc = col + (size_t)c * W;
+#pragma GCC ivdep
+            for (int x = 0; x < W; ++x)
+                cc[x] += h[x];
+        }
+    for (int y = 0; y < H; ++y) {
+        for (int c = 0; c < SWEEP_CH; ++c) { /* rows y-r .. y+r */
+            double *cc = col + (size_t)c * W;
+            if (y + r < H) {
+                const double *h = hs + c * N + (size_t)(y + r) * W;
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    cc[x] += h[x];
+            }
+            if (y - r - 1 >= 0) {
+                const double *h = hs + c * N + (size_t)(y - r - 1) * W;
+#pragma GCC ivdep
+                for (int x = 0; x < W; ++x)
+                    cc[x] -= h[x];
+            }
+        }
+        float *f0 = (float *)(col + SWEEP_CH * W); /* the window sums as float32 (the padded row is free now) */
+#pragma GCC ivdep
+        for (int x = 0; x < SWEEP_CH * W; ++x)
+            f0[x] = (float)col[x];
+        const size_t o = (size_t)y * W;
+        const float *f1 = f0 + W, *f2 = f0 + 2 * W, *f3 = f0 + 3 * W;
+        const float *cnt = A->count + o, *rm = A->ref_mean + o, *rv = A->ref_var + o;
+        float *su = sums + o, *co = counts + o;
+#pragma GCC ivdep
+        for (int x = 0; x < W; ++x) {
+            const float n = cnt[x];
+            const float m = f0[x] / n, m2 = f1[x] / n, m3 = f2[x] / n, support = f3[x] / n;
+            const float var = MAXF(m2 - m * m, 0.0f);
+            const float cov = m3 - m * rm[x];
+            const float score = cov / sqrtf(rv[x] * var + eps);
+            const int ok = support > full;
+            su[x] = su[x] + keep_if(score, ok);
+            co[x] = co[x] + keep_if(1.0f, ok);
+        }
+    }
+}
+
+static void *sweep_scores_thread(void *v)
+{
+    sweep_scores_args *A = (sweep_scores_args *)v;
+    const size_t N = (size_t)A->H * A->W;
+    double *hs = (double *)malloc(sizeof(double) * SWEEP_CH * N);
+    /* the column sums, then a padded row, which later holds the column sums as float32 (4 W floats: 2 W doubles) */
+    double *col = (double *)malloc(sizeof(double) * (SWEEP_CH * A->W + 2 * A->W + 2 * A->r));
+    if (!hs || !col) {
+        __atomic_store_n(&A->failed, 1, __ATOMIC_RELAXED);
+    } else {
+        for (;;) {
+            const int d = __atomic_fetch_add(&A->next, 1, __ATOMIC_RELAXED);
+            if (d >= A->D)
+                break;
+            sweep_scores_plane(A, d, hs, col);
+        }
+    }
+    free(hs);
+    free(col);
+    return NULL;
+}
+
+/* kernels.h. The planes no thread could get memory for are left as they were, and -1 says so. */
+int fe_sweep_scores(int D, int H, int W, int window, const float *ref, const float *ref_mean, const float *ref_var,
+                    const float *warped, const float *inside, const float *count, float eps, int nthreads,
+                    float *sums, float *counts)
+{
+    sweep_scores_args A = {D, H, W, window / 2, ref, ref_mean, ref_var, warped, inside, count, eps, sums, counts,
+                           0, 0};
+    run_workers(sweep_scores_thread, &A, nthreads, D);
+    return A.failed && A.next < D ? -1 : 0;
 }

@@ -133,6 +133,22 @@ int fe_posterior(size_t n, const float *mu, const float *s2, const float *a, con
    pixel, uint8; best (N,) is scratch. Returns 0. */
 int fe_argmax_classes(int C, size_t N, const float *p, float *best, unsigned char *out);
 
+/* The plane sweep's sampling grids of one neighbour (mvs.plane_sweep.warp_to_reference): Ap (3,N) = A (u, v, 1)
+   of each of the N = H*W reference pixels, b (3) = K t, planes (D) inverse depths: the source pixel q = Ap + rho b
+   -> grid (D,N,2) in grid_sample's [-1, 1] coordinates (align_corners), (2, 2) where the point is behind the camera
+   or off the image, inside (D,N) 1 on the image, else 0. Returns 0. */
+int fe_sweep_grid(int D, int H, int W, const float *Ap, const float *b, const float *planes, int nthreads,
+                  float *grid, float *inside);
+
+/* The plane sweep's scores of one neighbour (mvs.plane_sweep.sweep's loop body: zncc of box_mean window means and
+   the whole-window-inside test): ref, ref_mean, ref_var (H,W) the reference and its window mean and variance;
+   warped, inside (D,H,W) the neighbour sampled at each plane and where that sample was on it; count (H,W) each
+   window's pixels on the image; window the side (odd), eps the ZNCC's. Adds the ZNCC to sums (D,H,W) where the
+   whole window was inside, and 1 to counts (D,H,W) there. -1: no scratch buffer could be allocated. */
+int fe_sweep_scores(int D, int H, int W, int window, const float *ref, const float *ref_mean, const float *ref_var,
+                    const float *warped, const float *inside, const float *count, float eps, int nthreads,
+                    float *sums, float *counts);
+
 /* cdef: end */
 
 #endif

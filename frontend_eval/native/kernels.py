@@ -240,3 +240,40 @@ def symmetric_9x9(upper: np.ndarray) -> np.ndarray:
     A[:, _TRIU[0], _TRIU[1]] = upper
     A[:, _TRIU[1], _TRIU[0]] = upper
     return A
+
+
+def sweep_grid(Ap, b, planes, H: int, W: int, min_pixels_per_thread: int = 65536):
+    """The plane sweep's sampling grids of one neighbour (fe_sweep_grid, plane_sweep.warp_to_reference's): Ap (3,N)
+    = A (u, v, 1) per reference pixel, b (3) = K t, planes (D) float32 CPU tensors -> (grid (D,H,W,2) in
+    grid_sample's coordinates, (2, 2) off the image; inside (D,1,H,W) float32, 1 on the image)."""
+    F, L = _api()
+    Ap, b, planes = (_f32(t) for t in (Ap, b, planes))
+    D = planes.numel()
+    if tuple(Ap.shape) != (3, H * W) or b.numel() != 3:
+        raise ValueError(f"sweep_grid: Ap must be (3, {H * W}) and b (3,) (got {tuple(Ap.shape)}, {tuple(b.shape)})")
+    grid, inside = torch.empty(D, H, W, 2), torch.empty(D, 1, H, W)
+    L.fe_sweep_grid(D, H, W, _t(F, Ap), _t(F, b), _t(F, planes), _n_threads(D * H * W, min_pixels_per_thread, D),
+                    _t(F, grid), _t(F, inside))
+    return grid, inside
+
+
+def sweep_scores(ref, ref_mean, ref_var, warped, inside, count, window: int, eps: float, sums, counts,
+                 min_pixels_per_thread: int = 32768) -> None:
+    """Add one neighbour's plane-sweep scores in place (fe_sweep_scores, plane_sweep.sweep's loop body): ref,
+    ref_mean, ref_var, count (H,W), warped, inside (D,1,H,W) float32 CPU tensors; sums, counts (D,H,W) contiguous
+    float32 views, the ZNCC added where the whole window was inside and 1 added there."""
+    F, L = _api()
+    D, _, H, W = warped.shape
+    ref, ref_mean, ref_var, warped, inside, count = (_f32(t) for t in (ref, ref_mean, ref_var, warped, inside, count))
+    if not (sums.is_contiguous() and counts.is_contiguous() and sums.dtype == counts.dtype == torch.float32):
+        raise ValueError("sweep_scores: sums and counts must be contiguous float32 tensors (they are added to)")
+    if tuple(sums.shape) != (D, H, W) or tuple(counts.shape) != (D, H, W) or tuple(inside.shape) != (D, 1, H, W):
+        raise ValueError(f"sweep_scores: warped is {tuple(warped.shape)}; inside must be (D, 1, H, W), sums and "
+                         f"counts (D, H, W) (got {tuple(inside.shape)}, {tuple(sums.shape)}, {tuple(counts.shape)})")
+    if any(tuple(t.shape) != (H, W) for t in (ref, ref_mean, ref_var, count)):
+        raise ValueError(f"sweep_scores: ref, ref_mean, ref_var and count must be ({H}, {W})")
+    rc = L.fe_sweep_scores(D, H, W, int(window), _t(F, ref), _t(F, ref_mean), _t(F, ref_var), _t(F, warped),
+                           _t(F, inside), _t(F, count), float(eps), _n_threads(D * H * W, min_pixels_per_thread, D),
+                           _t(F, sums), _t(F, counts))
+    if rc != 0:
+        raise MemoryError("fe_sweep_scores: could not allocate a scratch buffer")

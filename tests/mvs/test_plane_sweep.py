@@ -210,15 +210,17 @@ def test_the_sweep_off_the_cpu_box_sums_by_avg_pool2d_as_the_cpu_does_by_opencv(
     a twentieth of the plane spacing (the rounding moves only the parabola's sub-plane offset)."""
     import torch.nn.functional as F
 
+    from frontend_eval import native
     from frontend_eval.mvs import plane_sweep
 
-    cpu = _street_sweep(street)
-    x = torch.rand(3, 1, 20, 30)
-    assert torch.allclose(F.avg_pool2d(x, 7, stride=1, padding=3, count_include_pad=False), box_mean(x, 7),
-                          atol=1e-6)
-    monkeypatch.setattr(plane_sweep, "box_mean", lambda t, w: F.avg_pool2d(t, w, stride=1, padding=w // 2,
-                                                                          count_include_pad=False))
-    pooled = _street_sweep(street)
+    with native.disabled():  # the torch loop (on the CPU the C kernels would take it)
+        cpu = _street_sweep(street)
+        x = torch.rand(3, 1, 20, 30)
+        assert torch.allclose(F.avg_pool2d(x, 7, stride=1, padding=3, count_include_pad=False), box_mean(x, 7),
+                              atol=1e-6)
+        monkeypatch.setattr(plane_sweep, "box_mean", lambda t, w: F.avg_pool2d(t, w, stride=1, padding=w // 2,
+                                                                              count_include_pad=False))
+        pooled = _street_sweep(street)
     same = cpu.confident == pooled.confident
     assert same.float().mean() > 0.999
     both = cpu.confident & pooled.confident

@@ -377,6 +377,95 @@ def test_argmax_classes_matches_torch():
     assert (out[:5] == 0).all() and (out[5:8] == 3).all()
 
 
+def _sweep_neighbour(seed: int):
+    """A reference image, a neighbour and its pose for the plane sweep (a translation with a small rotation)."""
+    g = torch.Generator().manual_seed(seed)
+    H, W = 48, 80
+    ref, img = torch.rand(H, W, generator=g), torch.rand(H, W, generator=g)
+    img[:, :10] = 0.0  # a black band: zeros in the window sums
+    K = torch.tensor([[70.0, 0, 40], [0, 70.0, 24], [0, 0, 1]], dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64)
+    c, s_ = np.cos(0.03), np.sin(0.03)
+    T[:3, :3] = torch.tensor([[c, 0, s_], [0, 1, 0], [-s_, 0, c]], dtype=torch.float64)
+    T[:3, 3] = torch.tensor([0.4, -0.1, -0.9], dtype=torch.float64)
+    return ref, img, K, T
+
+
+@needs_kernels
+def test_sweep_grid_matches_warp_to_reference():
+    """fe_sweep_grid's sampling grid gives warp_to_reference's samples and inside mask to the bit, planes from
+    behind the camera (negative inverse depth) to near."""
+    from frontend_eval.mvs import plane_sweep as PS
+
+    _, img, K, T = _sweep_neighbour(0)
+    H, W = img.shape
+    planes = torch.linspace(-0.2, 1.5, 24, dtype=torch.float64)
+    warped, inside, _ = PS.warp_to_reference(img, K, T, planes)
+    Ap, b = PS._source_rays(K, T, H, W, img.device)
+    grid, inside_n = native.sweep_grid(Ap, b, planes.float(), H, W)
+    src = img[None, None].expand(len(planes), 1, H, W)
+    warped_n = torch.nn.functional.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    assert 0.05 < inside.mean() < 0.95  # some of each
+    assert torch.equal(inside_n, inside) and torch.equal(warped_n, warped)
+    assert (grid[inside_n[:, 0] == 0] == 2.0).all()
+
+
+@needs_kernels
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sweep_scores_match_torch_and_do_not_depend_on_threads(seed):
+    """fe_sweep_scores adds plane_sweep.zncc where box_mean(inside) > 0.999, and 1 to the counts there, exactly as
+    the torch loop body does (to the bit), with one thread or several; it adds to what the sums held."""
+    from frontend_eval.mvs import plane_sweep as PS
+
+    ref, img, K, T = _sweep_neighbour(seed)
+    H, W = img.shape
+    planes = torch.linspace(0.002, 0.9, 16, dtype=torch.float64)
+    warped, inside, _ = PS.warp_to_reference(img, K, T, planes)
+    r = ref[None, None]
+    rm = PS.box_mean(r, 7)
+    rv = (PS.box_mean(r * r, 7) - rm ** 2).clamp_min(0)
+    score = PS.zncc(r, rm, rv, warped, 7)[:, 0]
+    ok = PS.box_mean(inside, 7)[:, 0] > 0.999
+    start = torch.rand(16, H, W, generator=torch.Generator().manual_seed(9))
+    want_sums = start + torch.where(ok, score, torch.zeros_like(score))
+    want_counts = start + ok
+    for per_thread in (10 ** 9, 1024):
+        sums, counts = start.clone(), start.clone()
+        native.sweep_scores(ref, rm[0, 0], rv[0, 0], warped, inside, PS._box_count(H, W, 7), 7, 1e-8, sums, counts,
+                            min_pixels_per_thread=per_thread)
+        assert torch.equal(sums, want_sums) and torch.equal(counts, want_counts)
+    assert 0.05 < ok.float().mean() < 0.95
+    with pytest.raises(ValueError, match="contiguous float32"):
+        native.sweep_scores(ref, rm[0, 0], rv[0, 0], warped, inside, PS._box_count(H, W, 7), 7, 1e-8,
+                            sums.transpose(1, 2), counts)
+    with pytest.raises(ValueError, match=r"sums and counts \(D, H, W\)"):  # never a buffer too small for C
+        native.sweep_scores(ref, rm[0, 0], rv[0, 0], warped, inside, PS._box_count(H, W, 7), 7, 1e-8, sums[:8],
+                            counts[:8])
+
+
+@needs_kernels
+def test_plane_sweep_matches_torch_on_a_street(tmp_path):
+    """The whole plane sweep of a rendered street frame (4 neighbours, 128 planes) gives the same maps to the bit
+    with the kernels as with the torch loop (native.disabled())."""
+    from frontend_eval.mvs.plane_sweep import sweep
+
+    synthetic.generate("street", tmp_path, frames=5, seed=3, height=128, width=416)
+    ds = open_dataset(tmp_path, size=(128, 416))
+    seq = ds.sequence(ds.sequence_names[0])
+    poses = [torch.from_numpy(np.linalg.inv(seq.poses[n]) @ seq.poses[2]) for n in (0, 1, 3, 4)]
+    step = float(np.median([np.linalg.norm(poses[i][:3, 3]) for i in (1, 2)]))
+    for T in poses:
+        T[:3, 3] /= step
+    args = (torch.from_numpy(seq.gray(2)), [torch.from_numpy(seq.gray(n)) for n in (0, 1, 3, 4)],
+            torch.from_numpy(np.asarray(seq.K, np.float64)), poses, ([0, 1], [2, 3]))
+    fast = sweep(*args)
+    with native.disabled():
+        ref = sweep(*args)
+    assert fast.confident.float().mean() > 0.15
+    for name in ("inv_depth", "confident", "score", "halves_disagree"):
+        assert torch.equal(getattr(fast, name), getattr(ref, name)), name
+
+
 # ---- the build: one interface, the fallbacks, the cache ------------------------------------------------------
 
 _TRACK_TINY = """
@@ -401,7 +490,7 @@ def test_header_declares_every_kernel_once():
     assert not [ln for ln in cdef.splitlines() if ln.strip().startswith("#")]
     declared = re.findall(r"^int (fe_\w+)\(", cdef, re.MULTILINE)
     defined = re.findall(r"^int (fe_\w+)\(", (NATIVE_DIR / "kernels.c").read_text(), re.MULTILINE)
-    assert len(declared) == len(set(declared)) == 7
+    assert len(declared) == len(set(declared)) == 9
     assert sorted(declared) == sorted(defined)
     if native.available():
         assert sorted(n for n in dir(native.lib()) if n.startswith("fe_")) == sorted(declared)
