@@ -2,8 +2,9 @@
    pyramid (fe_pyramid), one evaluation of the alignment at a level (fe_track_level) and the whole coarse-to-fine
    Gauss-Newton / LM controller built on it (fe_align), the per-pixel depth search with tau^2 (fe_depth_search;
    fe_tau2 alone), the Gaussian x Beta posterior update (fe_posterior), the keyframe's class labels
-   (fe_argmax_classes) and the multiview prior's plane sweep (fe_sweep_grid, fe_sweep_scores). Their interface (prototypes and parameter structs) is kernels.h, included here so that the
-   compiler checks every definition against the declarations the Python side is compiled with.
+   (fe_argmax_classes) and the multiview prior's plane sweep (fe_sweep_grid, fe_sweep_scores). Their interface
+   (prototypes and parameter structs) is kernels.h, included here so that the compiler checks every definition
+   against the declarations the Python side is compiled with.
 
    Each function is the equivalent of a chain of eager torch ops (and, for fe_align, of the Python controller) in
    frontend_eval/frontend/, named in each section; the torch code stays the reference (and the path on GPUs), and
