@@ -151,12 +151,12 @@ def warp_to_reference(img: torch.Tensor, K: torch.Tensor, T_src_ref: torch.Tenso
     return warped, inside[:, None].float(), uv.reshape(-1, 2, H, W).permute(0, 2, 3, 1)
 
 
-def _native_scores(img, K, T, planes, ref, ref_mean, ref_var, window: int, sums, counts) -> None:
+def _native_scores(img, rays, planes, ref, ref_mean, ref_var, window: int, sums, counts) -> None:
     """sweep's loop body for one neighbour and a chunk of planes by the C kernels (CPU): warp_to_reference's grid
-    (native.sweep_grid), torch's grid_sample, then zncc and the whole-window test added to sums and counts
-    (native.sweep_scores)."""
+    (native.sweep_grid, from the neighbour's ``rays`` = _source_rays), torch's grid_sample, then zncc and the
+    whole-window test added to sums and counts (native.sweep_scores)."""
     H, W = img.shape
-    Ap, b = _source_rays(K, T, H, W, img.device)
+    Ap, b = rays
     grid, inside = native.sweep_grid(Ap, b, planes.float(), H, W)
     src = img[None, None].float().expand(len(planes), 1, H, W)
     warped = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
@@ -222,10 +222,11 @@ def sweep(reference: torch.Tensor, neighbours: list[torch.Tensor], K: torch.Tens
         T = T.to(dev)
         ends = warp_to_reference(img, K, T, planes[[0, -1]])[2]
         sweep_px = torch.maximum(sweep_px, (ends[1] - ends[0]).norm(dim=-1))
+        rays = _source_rays(K, T, H, W, dev) if kernels else None  # the same for every chunk of planes
         for s in range(0, D, p.plane_chunk):
             chunk = slice(s, s + p.plane_chunk)
             if kernels:
-                _native_scores(img, K, T, planes[chunk], ref, ref_mean, ref_var, p.window, sums[group[n], chunk],
+                _native_scores(img, rays, planes[chunk], ref, ref_mean, ref_var, p.window, sums[group[n], chunk],
                                counts[group[n], chunk])
                 continue
             warped, inside, _ = warp_to_reference(img, K, T, planes[chunk])
