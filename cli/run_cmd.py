@@ -125,8 +125,18 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
     snip, seg, n_run = run_sweep(sources, opts, out_dir, resume=resume, resume_command=resume_command,
                                  executor=runner)
     click.echo(tables.format_all_markdown(tables.build_tables(snip, seg)))
-    n_failed = int(snip["failed"].sum())
-    click.echo(f"{len(snip)} snippet results ({n_failed} failed) in {out_dir} ({n_run} batches run now)", err=True)
+    click.echo(f"{len(snip)} snippet results ({outcome_counts(snip)}) in {out_dir} ({n_run} batches run now)",
+               err=True)
+
+
+def outcome_counts(snip) -> str:
+    """ "N failed" of a run's snippets.csv rows, and ", M not scored (no ground truth)" where any are."""
+    from frontend_eval.reporting.tables import _normalise, _unscored
+
+    d = _normalise(snip)
+    n_failed = int(d["failed"].sum()) if len(d) else 0
+    n_unscored = int(_unscored(d).sum()) if len(d) else 0
+    return f"{n_failed} failed" + (f", {n_unscored} not scored: no ground truth" if n_unscored else "")
 
 
 def default_predictor(ds, seq_names) -> str:

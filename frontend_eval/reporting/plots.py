@@ -15,7 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..atomic import atomic_write
-from .tables import _failed_as_nan, _normalise, ordered_rows, row_label
+from .tables import _failed_as_nan, _normalise, _unscored, ordered_rows, row_label
 
 # ----------------------------------------------------------------------------------------------------------------
 # Saving
@@ -43,7 +43,8 @@ def plot_ate_distribution(df: pd.DataFrame, out_png: str | Path, protocol: str =
                           metric: str = "zhou_ate", log: bool = False) -> Path:
     """Box plots of ``metric`` per row (the tables' order), one panel per sequence; failed snippets left out.
 
-    A tick label reads "label / n=.. failed=..". ValueError when the results have no rows for ``protocol``.
+    A tick label reads "label / n=.. failed=.." (and "no GT=.." for snippets without ground truth, which are tracked
+    but not scored; a panel with nothing else says so). ValueError when the results have no rows for ``protocol``.
     """
     d = _normalise(df)
     d = d[d["protocol"] == protocol] if len(d) else d
@@ -54,6 +55,7 @@ def plot_ate_distribution(df: pd.DataFrame, out_png: str | Path, protocol: str =
     rows = ordered_rows(d)
     seqs = sorted(d["sequence"].unique())
     vals = _failed_as_nan(d, metric)
+    unscored = _unscored(d)
     groups = d.groupby(["method", "setting", "sequence"], sort=False).indices
     fig = _new_figure((max(4.0, 1.2 * len(rows)) * len(seqs), 4.8))
     axes = fig.subplots(1, len(seqs), sharey=True, squeeze=False)[0]
@@ -61,14 +63,20 @@ def plot_ate_distribution(df: pd.DataFrame, out_png: str | Path, protocol: str =
         data, ticks = [], []
         for m, s in rows:
             idx = groups.get((m, s, q))
-            v = vals[idx] if idx is not None else np.empty(0)
+            idx = np.empty(0, dtype=np.int64) if idx is None else idx
+            no_gt = int(unscored[idx].sum())
+            v = vals[idx[~unscored[idx]]]
             ok = v[np.isfinite(v)]
             data.append(ok)
-            ticks.append(f"{row_label(m, s)}\nn={ok.size} failed={v.size - ok.size}")
+            ticks.append(f"{row_label(m, s)}\nn={ok.size} failed={v.size - ok.size}"
+                         + (f" no GT={no_gt}" if no_gt else ""))
         pos = np.arange(1, len(rows) + 1)
         have = [k for k, a in enumerate(data) if a.size]
         if have:
             ax.boxplot([data[k] for k in have], positions=pos[have], widths=0.6)
+        elif unscored[d["sequence"].to_numpy() == q].any():
+            ax.text(0.5, 0.5, "no ground-truth poses:\ntracked, not scored", transform=ax.transAxes, ha="center",
+                    va="center", fontsize=9, color="0.4")
         ax.set_xticks(pos)
         ax.set_xticklabels(ticks, rotation=45, ha="right", fontsize=7)
         ax.set_xlim(0.4, len(rows) + 0.6)
@@ -77,7 +85,9 @@ def plot_ate_distribution(df: pd.DataFrame, out_png: str | Path, protocol: str =
         if log and any(data[k].size and (data[k] > 0).all() for k in have):
             ax.set_yscale("log")
     axes[0].set_ylabel(metric)
-    fig.suptitle(f"{metric} ({protocol}; failed snippets excluded)")
+    title = f"{metric} ({protocol}; failed snippets excluded)"
+    width_pt = fig.get_figwidth() * 72
+    fig.suptitle(title, fontsize=min(12.0, 0.9 * width_pt / (0.55 * len(title))))  # fits the figure's width
     fig.tight_layout()
     return _save(fig, out_png)
 

@@ -10,8 +10,11 @@ segmentation counts (a run's ``segmentation.csv``, long format, one row per snip
 - Table IV: mIoU (%) of the raw and fused labels on ``scannet_snippets`` (setting full).
 
 Failed snippets (``failed`` True, or a non-finite metric) are never averaged in; they are counted per cell
-(``n_failed``) and per row (the "failed" column). The best value of each column is bold (lowest ATE, highest mIoU);
-ties are judged on the value as displayed (rounded to the table's decimals), and all tied cells are bold.
+(``n_failed``) and per row (the "failed" column). Snippets of a sequence without ground-truth poses
+(``ground_truth`` False) are not failures: they were tracked but cannot be scored, so they are counted apart
+(``n_unscored``) and a cell with nothing else reads "no GT". The best value of each column is bold (lowest ATE,
+highest mIoU); ties are judged on the value as displayed (rounded to the table's decimals), and all tied cells are
+bold.
 """
 
 from __future__ import annotations
@@ -56,20 +59,22 @@ def read_segmentation(path: str | Path) -> pd.DataFrame:
     return _normalise(pd.read_csv(path, dtype=SEGMENTATION_DTYPES, keep_default_na=False))
 
 
-def _as_bool(s: pd.Series) -> pd.Series:
+def _as_bool(s: pd.Series, missing: bool = False) -> pd.Series:
+    """A CSV column as bool: "true" / "1" / "yes" (any case) and truthy values True; empty / NaN -> ``missing``."""
     if s.dtype == bool:
         return s
     def one(v):
+        if v is None or (isinstance(v, float) and math.isnan(v)) or (isinstance(v, str) and not v.strip()):
+            return missing
         if isinstance(v, str):
             return v.strip().lower() in ("true", "1", "yes")
-        if v is None or (isinstance(v, float) and math.isnan(v)):
-            return False
         return bool(v)
     return s.map(one).astype(bool)
 
 
 def _normalise(df: pd.DataFrame) -> pd.DataFrame:
-    """A copy with string keys (NaN setting -> ""), ``failed`` as bool (missing -> False)."""
+    """A copy with string keys (NaN setting -> ""), ``failed`` as bool (missing -> False), ``ground_truth`` as bool
+    (missing -> True: runs written before the column scored every snippet they could)."""
     out = df.copy()
     for c in ("protocol", "dataset", "sequence", "method", "setting", "labels"):
         if c in out.columns:
@@ -78,6 +83,10 @@ def _normalise(df: pd.DataFrame) -> pd.DataFrame:
         out["failed"] = _as_bool(out["failed"])
     elif len(out):
         out["failed"] = False
+    if "ground_truth" in out.columns:
+        out["ground_truth"] = _as_bool(out["ground_truth"], missing=True)
+    elif len(out):
+        out["ground_truth"] = True
     return out
 
 
@@ -161,6 +170,7 @@ class Table:
     std: np.ndarray                 # (R, C) float
     n: np.ndarray                   # (R, C) int
     n_failed: np.ndarray            # (R, C) int
+    n_unscored: np.ndarray | None = None  # (R, C) int: snippets without ground truth (not failed); None: zeros
     better: str = "lower"
     decimals: int = 3
     show_std: bool = True
@@ -175,6 +185,8 @@ class Table:
         self.std = np.asarray(self.std, dtype=np.float64).reshape(r, c)
         self.n = np.asarray(self.n, dtype=np.int64).reshape(r, c)
         self.n_failed = np.asarray(self.n_failed, dtype=np.int64).reshape(r, c)
+        self.n_unscored = (np.zeros((r, c), dtype=np.int64) if self.n_unscored is None
+                           else np.asarray(self.n_unscored, dtype=np.int64).reshape(r, c))
         if self.better not in ("lower", "higher"):
             raise ValueError(f"better must be 'lower' or 'higher', got {self.better!r}")
 
@@ -208,10 +220,11 @@ class Table:
         return f"{v:.{self.decimals}f}" if math.isfinite(v) else "n/a"
 
     def cell_text(self, i: int, j: int) -> str:
-        """The plain cell text: "0.060 ± 0.140", "16.82", or "n/a" (nothing finite)."""
+        """The plain cell text: "0.060 ± 0.140", "16.82", "no GT" (nothing scored: no ground truth) or "n/a"
+        (nothing finite)."""
         m, s = self.mean[i, j], self.std[i, j]
         if not math.isfinite(m):
-            return "n/a"
+            return "no GT" if self.n[i, j] == 0 and self.n_unscored[i, j] > 0 else "n/a"
         if self.show_std and math.isfinite(s):
             return f"{self._fmt(m)} ± {self._fmt(s)}"
         return self._fmt(m)
@@ -259,7 +272,8 @@ class Table:
         return "\n".join(out) + "\n"
 
     def to_frame(self) -> pd.DataFrame:
-        """Tidy: one row per table row x column with mean, std, n, n_failed, bold and the displayed text."""
+        """Tidy: one row per table row x column with mean, std, n, n_failed, n_unscored, bold and the displayed
+        text."""
         bold = self.bold
         recs = []
         for i, r in enumerate(self.rows):
@@ -267,9 +281,11 @@ class Table:
             for j, c in enumerate(self.columns):
                 recs.append({"table": self.name, "row": r, "method": method, "setting": setting, "column": c,
                              "mean": float(self.mean[i, j]), "std": float(self.std[i, j]), "n": int(self.n[i, j]),
-                             "n_failed": int(self.n_failed[i, j]), "bold": bool(bold[i, j]),
+                             "n_failed": int(self.n_failed[i, j]), "n_unscored": int(self.n_unscored[i, j]),
+                             "bold": bool(bold[i, j]),
                              "text": self.cell_text(i, j)})
-        cols = ["table", "row", "method", "setting", "column", "mean", "std", "n", "n_failed", "bold", "text"]
+        cols = ["table", "row", "method", "setting", "column", "mean", "std", "n", "n_failed", "n_unscored", "bold",
+                "text"]
         return pd.DataFrame.from_records(recs, columns=cols)
 
     def to_csv(self, path: str | Path | None = None) -> str:
@@ -285,29 +301,39 @@ class Table:
 
 
 def _failed_as_nan(df: pd.DataFrame, metric: str) -> np.ndarray:
+    """The metric of each row of a _normalise'd frame, NaN where the snippet failed."""
     v = pd.to_numeric(df[metric], errors="coerce").to_numpy(dtype=np.float64)
     return np.where(df["failed"].to_numpy(dtype=bool), np.nan, v)
 
 
+def _unscored(df: pd.DataFrame) -> np.ndarray:
+    """(N,) bool of a _normalise'd frame: the snippets tracked without ground truth to score them (not failed)."""
+    return ~df["ground_truth"].to_numpy(dtype=bool) & ~df["failed"].to_numpy(dtype=bool)
+
+
 def _grid(df: pd.DataFrame, metric: str, rows: list[tuple[str, str]], cols: list[tuple[str, str]]):
-    """(mean, std, n, n_failed) arrays over rows x cols, via ``summarise`` of the non-failed values."""
+    """(mean, std, n, n_failed, n_unscored) arrays over rows x cols, via ``summarise`` of the non-failed values
+    of the snippets with ground truth; those without are counted in n_unscored."""
     R, C = len(rows), len(cols)
     mean = np.full((R, C), np.nan)
     std = np.full((R, C), np.nan)
     n = np.zeros((R, C), dtype=np.int64)
     nf = np.zeros((R, C), dtype=np.int64)
+    nu = np.zeros((R, C), dtype=np.int64)
     if "dataset" not in df.columns:
         df = df.assign(dataset="")
     vals = _failed_as_nan(df, metric)
+    unscored = _unscored(df)
     groups = df.groupby(["method", "setting", "dataset", "sequence"], sort=False).indices
     for i, (m, s) in enumerate(rows):
         for j, (d, q) in enumerate(cols):
             idx = groups.get((m, s, d, q))
             if idx is None:
                 continue
-            sm = summarise(vals[idx])
+            nu[i, j] = int(unscored[idx].sum())
+            sm = summarise(vals[idx[~unscored[idx]]])
             mean[i, j], std[i, j], n[i, j], nf[i, j] = sm.mean, sm.std, sm.n, sm.n_failed
-    return mean, std, n, nf
+    return mean, std, n, nf, nu
 
 
 def _metric_table(df: pd.DataFrame, *, name: str, title: str, caption: str, metric: str, show_std: bool,
@@ -323,9 +349,11 @@ def _metric_table(df: pd.DataFrame, *, name: str, title: str, caption: str, metr
         return None
     df = df[[(m, s) in set(rows) for m, s in zip(df["method"], df["setting"])]]
     col_keys, col_labels = _column_keys(df)
-    mean, std, n, nf = _grid(df, metric, rows, col_keys)
+    mean, std, n, nf, nu = _grid(df, metric, rows, col_keys)
+    if nu.any():
+        caption = caption + " " + _NO_GT_NOTE
     return Table(name=name, title=title, caption=caption, rows=[row_label(*r) for r in rows], columns=col_labels,
-                 mean=mean, std=std, n=n, n_failed=nf, better="lower", decimals=3, show_std=show_std,
+                 mean=mean, std=std, n=n, n_failed=nf, n_unscored=nu, better="lower", decimals=3, show_std=show_std,
                  show_failed=True, row_keys=rows, midrules=_midrules(rows))
 
 
@@ -340,6 +368,8 @@ _ABBREVIATIONS = ("O.M., D.W. and P.U. stand for outlier mask, down-weighting in
                   "update.")
 _FAILED_NOTE = ("Failed snippets (tracking failure or undefined value) are left out of the means and counted in "
                 "the failed column.")
+_NO_GT_NOTE = ("A cell reading \"no GT\" is a sequence without ground-truth poses: its snippets were tracked "
+               "(snippets.csv, trajectories/) but not scored, and they are not counted as failed.")
 
 
 #: Tables I and III, by file name: (protocol, metric, show the std, title, the caption before the two notes)

@@ -209,7 +209,7 @@ def _run_frontend(ctx: Context, unit: Unit, want_figure: bool) -> UnitResult:
                    valid_ratio=float(np.mean(res.valid_ratio[1:])) if len(w) > 1 else 1.0,
                    keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=res.failure_reason,
                    seconds=seconds, miou_raw=miou_of(cms[0] if cms else None),
-                   miou_fused=miou_of(cms[1] if cms else None), **health_values(res))
+                   miou_fused=miou_of(cms[1] if cms else None), ground_truth=gt is not None, **health_values(res))
         rows.append(row)
         if cms:
             base = {k: row[k] for k in ("protocol", "sequence", "start", "method", "setting")}
@@ -240,7 +240,7 @@ def _run_orb(ctx: Context, unit: Unit) -> UnitResult:
         err = trajectory_errors(None if res.failed else gt, res.T_c0_c)  # a failed snippet has no score
         rows.append(_row(unit, s, zhou_ate=err["zhou_ate"], zhou_ate_rmse=err["zhou_ate_rmse"],
                          sim3_ate=err["sim3_ate"], keyframes=0, failed=bool(res.failed), reason=res.reason,
-                         seconds=seconds))
+                         seconds=seconds, ground_truth=gt is not None))
         traj[int(s)] = (seq.timestamps[w], res.T_c0_c, gt_rel)
     return UnitResult(unit, rows, [], traj)
 
@@ -266,5 +266,6 @@ def _run_sequence(ctx: Context, unit: Unit) -> UnitResult:
         t_rel, r_rel = float(rel.t_rel), float(rel.r_rel)
     row = _row(unit, int(w[0]), sim3_ate=err["sim3_ate"], valid_ratio=float(np.mean(res.valid_ratio[1:])),
                keyframes=int(res.is_keyframe[1:].sum()), failed=bool(res.failed), reason=res.failure_reason,
-               seconds=float(out.summary["seconds"]), t_rel=t_rel, r_rel=r_rel, **health_values(res))
+               seconds=float(out.summary["seconds"]), t_rel=t_rel, r_rel=r_rel, ground_truth=gt is not None,
+               **health_values(res))
     return UnitResult(unit, [row], [], {int(w[0]): (seq.timestamps[w], res.T_c0_c, gt_rel)})

@@ -16,7 +16,7 @@ from ..evaluation.snippets import relative_poses
 COLUMNS = ("protocol", "dataset", "sequence", "snippet_length", "start", "method", "setting", "zhou_ate",
            "zhou_ate_rmse", "sim3_ate", "valid_ratio", "keyframes", "failed", "reason", "seconds", "miou_raw",
            "miou_fused", "t_rel", "r_rel", "photometric_error", "translation_condition", "posterior_shift",
-           "converged_share")
+           "converged_share", "ground_truth")
 #: Columns of segmentation.csv (one row per snippet, label kind and class present in the snippet).
 SEG_COLUMNS = ("protocol", "sequence", "start", "method", "setting", "labels", "cls", "tp", "fp", "fn")
 

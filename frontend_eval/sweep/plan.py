@@ -98,6 +98,7 @@ def plan_units(sources: list[Source], settings: list[Setting], methods: list[Met
     sequence) and checks its predictor against every sequence (e.g. a predictions folder missing frames)."""
     units: list[Unit] = []
     too_short: list[str] = []  # "name (N frames)" of sequences no snippet fits in
+    no_gt: list[str] = []  # "label/name" of sequences without ground-truth poses
     for si, src in enumerate(sources):
         ds = open_dataset(src.root, kind=src.kind, size=src.size)
         names = _sequence_names(src, ds)
@@ -117,17 +118,29 @@ def plan_units(sources: list[Source], settings: list[Setting], methods: list[Met
                     too_short.append(f"{label}/{name} has {len(seq)} frames, a snippet {L}")
                     continue
                 length = L
+            if seq.poses is None:
+                no_gt.append(f"{label}/{name}")
             proto = scoring_of(protocol, length)
             for batch in starts_batches:  # batch-major: the settings of a batch share its keyframe predictions
                 for method in methods:
                     for setting in (settings if method == Method.FRONTEND else [None]):
                         units.append(Unit(si, proto, label, name, method, setting, length, batch))
+    _check_planned(units, too_short, no_gt)
+    return units
+
+
+def _check_planned(units: list[Unit], too_short: list[str], no_gt: list[str]) -> None:
+    """ConfigError when no snippet fits anywhere; else a UserWarning naming the sequences skipped (``too_short``)
+    and one naming those run without ground-truth poses (``no_gt``: tracked and written, not scored)."""
     if too_short and not units:
         raise ConfigError(f"no snippet fits in any sequence: {'; '.join(too_short)} (snippets are valid frames in "
                           "a row: frames without a ground-truth pose break them): use a shorter --snippet-length")
     if too_short:
-        warnings.warn(f"no snippet fits in {'; '.join(too_short)}: skipped", UserWarning, stacklevel=2)
-    return units
+        warnings.warn(f"no snippet fits in {'; '.join(too_short)}: skipped", UserWarning, stacklevel=3)
+    if no_gt and units:
+        warnings.warn(f"{', '.join(no_gt)}: no ground-truth poses, so {'its' if len(no_gt) == 1 else 'their'} "
+                      "snippets are tracked and written (snippets.csv, trajectories/) but not scored: no ATE, "
+                      "'no GT' in the tables", UserWarning, stacklevel=3)
 
 
 __all__ = ["Source", "Unit", "parse_methods", "parse_sequences", "plan_units"]

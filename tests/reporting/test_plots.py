@@ -51,6 +51,30 @@ def test_ate_distribution(tmp_path):
         plot_ate_distribution(results_df(), tmp_path / "x.png", protocol="scannet_snippets")
 
 
+def test_ate_distribution_of_a_sequence_without_ground_truth(tmp_path, monkeypatch):
+    """Snippets with ground_truth False are neither plotted nor counted as failed: the ticks count them apart
+    ("no GT=N") and their panel says it was not scored."""
+    from frontend_eval.reporting import plots
+
+    df = results_df()
+    df["ground_truth"] = df["sequence"] == "09"
+    df.loc[df["sequence"] == "10", ["zhou_ate", "sim3_ate"]] = math.nan
+    seen = {}
+
+    def keep(fig, out_png, dpi=100):
+        seen["ticks"] = [[t.get_text() for t in ax.get_xticklabels()] for ax in fig.axes]
+        seen["texts"] = [[t.get_text() for t in ax.texts] for ax in fig.axes]
+        return out_png
+
+    monkeypatch.setattr(plots, "_save", keep)
+    plot_ate_distribution(df, tmp_path / "ate.png")
+    ticks_09, ticks_10 = seen["ticks"]
+    assert ticks_10[0] == "ORB (short, measured)\nn=0 failed=0 no GT=6"
+    assert any(t.endswith("n=0 failed=1 no GT=5") for t in ticks_10)  # None: one tracking failure
+    assert not any("no GT" in t for t in ticks_09)
+    assert seen["texts"] == [[], ["no ground-truth poses:\ntracked, not scored"]]
+
+
 def test_trajectories_with_nan_rows(tmp_path):
     n = 40
     t = np.linspace(0, 2 * np.pi, n)

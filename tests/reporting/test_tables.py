@@ -136,6 +136,34 @@ def test_column_all_failed_has_no_bold_and_counts():
     assert "| n/a | 4 |" in t.to_markdown().splitlines()[5]  # full: 2 failed in 09 + 2 in 10
 
 
+def test_snippets_without_ground_truth_are_counted_apart_not_as_failed():
+    """Sequence "11" has no ground-truth poses (ground_truth False, metrics NaN): its cells read "no GT", its
+    tracking failures alone are failures, and sequence "09"'s numbers are the plain-Python ones."""
+    spec = {("orb_short", ""): {"09": [0.05, 0.07], "11": [NAN, F, NAN]},
+            ("frontend", "full"): {"09": [0.01, F, 0.03], "11": [NAN, NAN, NAN, NAN]}}
+    df = make_rows(spec)
+    df["ground_truth"] = df["sequence"] == "09"
+    t = table_i(df)
+    assert t.columns == ["09", "11"]
+    assert t.mean[:, 0].tolist() == pytest.approx([0.06, 0.02])
+    assert t.n[:, 1].tolist() == [0, 0] and t.n_failed[:, 1].tolist() == [1, 0]
+    assert t.n_unscored.tolist() == [[0, 2], [0, 4]]
+    assert t.cell_text(0, 1) == t.cell_text(1, 1) == "no GT"
+    assert t.row_failed.tolist() == [1, 1]  # orb's failure in 11, full's in 09
+    md = t.to_markdown()
+    assert "| ORB (short, measured) | 0.060 ± 0.010 | no GT | 1 |" in md
+    assert 'A cell reading "no GT"' in t.caption
+    tidy = t.to_frame()
+    assert tidy["n_unscored"].tolist() == [0, 2, 0, 4]
+    # a sequence with ground truth has no such note, and the text is the same with the column absent (older runs)
+    only_09 = df[df["sequence"] == "09"]
+    assert "no GT" not in table_i(only_09).caption
+    assert table_i(only_09.drop(columns="ground_truth")).to_markdown() == table_i(only_09).to_markdown()
+    # without the column, an undefined value is a failure as before
+    old = table_i(df.drop(columns="ground_truth"))
+    assert old.n_failed[:, 1].tolist() == [3, 4] and old.cell_text(0, 1) == "n/a"
+
+
 def test_row_order_only_present_rows_and_unknown_baseline():
     spec = {("frontend", "none"): {"09": [0.3]}, ("my_base", ""): {"09": [0.2]}, ("frontend", "full"): {"09": [0.1]},
             ("orb_short", ""): {"09": [0.4]}}

@@ -140,6 +140,34 @@ def test_table_and_compare_commands(street_run, tmp_path):
     assert "zhou_ate_diff" in res.output and "0.0000" in res.output
 
 
+def test_a_sequence_without_ground_truth_poses_is_tracked_not_scored(street, tmp_path):
+    """A KITTI folder with no poses file (a user's own video, KITTI's test sequences 11-21): every snippet is run
+    and written, the tables say "no GT" instead of counting the snippets as failed, and the warnings say so once."""
+    import shutil
+
+    root = tmp_path / "unposed"
+    shutil.copytree(street, root)
+    shutil.rmtree(root / "poses")
+    (root / "sequences" / "street_s4" / "times.txt").unlink()
+    out = tmp_path / "run"
+    res = invoke("run", "--data", root, "--methods", "frontend,orb_short", "--settings", "full", "--quiet",
+                 "--out", out)
+    assert res.exit_code == 0, res.output
+    assert res.output.count("no ground-truth poses, so its snippets are tracked") == 1
+    assert res.output.count("times.txt not found") == 1  # the folder is opened several times, warned about once
+    d = pd.read_csv(out / "snippets.csv")
+    assert len(d) == 2 * 20 and not d["ground_truth"].any() and d["zhou_ate"].isna().all()
+    n_failed = {m: int(g["failed"].sum()) for m, g in d.groupby("method")}
+    table1 = (out / "tables" / "table1.md").read_text()
+    assert f"| ORB (short, measured) | no GT | {n_failed['orb_short']} |" in table1
+    assert f"| O.M.+P.U.+D.W. | no GT | {n_failed['frontend']} |" in table1
+    assert 'A cell reading "no GT"' in table1
+    tidy = pd.read_csv(out / "tables" / "table1.csv")
+    assert tidy["n_unscored"].tolist() == [20 - n_failed["orb_short"], 20 - n_failed["frontend"]]
+    assert f"{40 - sum(n_failed.values())} not scored: no ground truth" in res.output
+    assert (out / "figures" / "ate_kitti_snippets.png").exists()
+
+
 @pytest.mark.parametrize("args,needle", [
     (["--settings", "full,bogus"], "unknown setting 'bogus'"),
     (["--methods", "frontend,orbslam"], "unknown method 'orbslam'"),
