@@ -129,6 +129,24 @@ def command_line(ctx: click.Context, always: dict[str, object] | None = None) ->
     return shlex.join(parts)
 
 
+def default_predictor(root: str, ds, seq_names=(), announce: bool = True) -> str:
+    """The predictor ``run`` and ``track`` use when none is named: ``simulated`` where the (first named) sequence has
+    depth ground truth, the shipped KITTI network on a KITTI folder without it (said on stderr with ``announce``),
+    ``simulated`` otherwise (which then says what it lacks)."""
+    from frontend_eval.models.registry import DEFAULT_KITTI
+
+    names = list(seq_names) or ds.sequence_names
+    first = ds.sequence(names[0]) if names else None
+    if first is None or first.has_depth or ds.kind not in ("kitti_odometry", "kitti_raw"):
+        return "simulated"
+    spec = f"network:{DEFAULT_KITTI}"
+    if announce:
+        click.echo(f"no --predictor given: {root} is a {ds.kind} folder without depth ground truth, so the shipped "
+                   f"network {spec} predicts the keyframes' inverse depth and outlier mask (name another with "
+                   f"--predictor)", err=True)
+    return spec
+
+
 def open_sequences(root: str, config_path: str | None, kind: str | None, sequences: str | None):
     """(config, the named sequences) of a dataset folder opened at the config's working resolution (the preset of
     the folder's kind when no --config); ConfigError naming an unknown sequence."""

@@ -10,7 +10,7 @@ import click
 from frontend_eval.evaluation.protocols import Method, Protocol
 from frontend_eval.frontend.settings import SETTINGS
 
-from .common import command_line, handle_errors, kind_option, terminal_log
+from .common import command_line, default_predictor, handle_errors, kind_option, terminal_log
 
 
 @click.command()
@@ -110,12 +110,7 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
     else:
         size = None if cfg is None or cfg.dataset.height is None else (cfg.dataset.height, cfg.dataset.width)
         ds = open_dataset(root, kind=kind or (cfg.dataset.kind if cfg else None), size=size)
-        if predictor_spec is None:
-            predictor_spec = default_predictor(ds, seq_names)
-            if predictor_spec != "simulated":
-                click.echo(f"no --predictor given: {root} is a {ds.kind} folder without depth ground truth, so the "
-                           f"shipped network {predictor_spec} predicts the keyframes' inverse depth and outlier mask "
-                           f"(name another with --predictor)", err=True)
+        predictor_spec = predictor_spec or default_predictor(root, ds, seq_names)
         sources = [Source(str(root), ds.kind, cfg or default_config_for(ds.kind), predictor_spec, seq_names,
                           label=Path(root).resolve().name)]
     keep_freed_memory_for_reuse()
@@ -137,19 +132,6 @@ def outcome_counts(snip) -> str:
     n_failed = int(d["failed"].sum()) if len(d) else 0
     n_unscored = int(_unscored(d).sum()) if len(d) else 0
     return f"{n_failed} failed" + (f", {n_unscored} not scored: no ground truth" if n_unscored else "")
-
-
-def default_predictor(ds, seq_names) -> str:
-    """The predictor ``run`` uses when none is named: ``simulated`` where the (first named) sequence has depth ground
-    truth, the shipped KITTI network on a KITTI folder without it, ``simulated`` otherwise (which then says what it
-    lacks)."""
-    from frontend_eval.models.registry import DEFAULT_KITTI
-
-    names = list(seq_names) or ds.sequence_names
-    first = ds.sequence(names[0]) if names else None
-    if first is not None and not first.has_depth and ds.kind in ("kitti_odometry", "kitti_raw"):
-        return f"network:{DEFAULT_KITTI}"
-    return "simulated"
 
 
 @click.command()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import handle_errors, kind_option
+from .common import default_predictor, handle_errors, kind_option
 
 
 @click.command()
@@ -12,12 +12,14 @@ from .common import handle_errors, kind_option
 @click.option("--sequence", "name", default=None, help="Sequence name (default: the only one in the folder).")
 @click.option("--setting", default="full", show_default=True,
               help="Ablation: full (O.M.+P.U.+D.W.), om_dw, pu_dw, om_pu or none.")
-@click.option("--predictor", "predictor_spec", default="simulated", show_default=True,
+@click.option("--predictor", "predictor_spec", default=None,
               help="simulated (synthetic ground truth), files:DIR (precomputed), sensor (depth sensor), "
-                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module), "
-                   "constant:METRES (every pixel at one depth: the floor a prior must beat), multiview:PREDICTOR "
-                   "(PREDICTOR's prediction with the keyframe's plane sweep over its neighbours put in, poses from "
-                   "ORB: multiview:network:kitti-small).")
+                   "network:CKPT (a trained network: `frontend-eval train` folder / checkpoint, TorchScript module, "
+                   "or a shipped network's name: network:kitti-small), constant:METRES (every pixel at one depth: "
+                   "the floor a prior must beat), multiview:PREDICTOR (PREDICTOR's prediction with the keyframe's "
+                   "plane sweep over its neighbours put in, poses from ORB: multiview:network:kitti-small). "
+                   "[default: simulated where the frames have depth ground truth, network:kitti-small on a KITTI "
+                   "folder without it, as for run]")
 @click.option("--config", "config_path", default=None,
               help="YAML config or preset name (kitti, scannet, synthetic); default by dataset kind.")
 @kind_option
@@ -60,6 +62,7 @@ def track(root, name, setting, predictor_spec, config_path, kind, start, frames,
                                    "--sequence")
         name = names[0]
     seq = dataset.sequence(name)
+    predictor_spec = predictor_spec or default_predictor(root, dataset, [name])
     # a network runs on --device unless the config names one
     predictor = make_predictor(predictor_spec, seq, params=predictor_params(predictor_spec, cfg.predictor, str(dev)))
     writable_folder(out_dir)

@@ -100,18 +100,26 @@ def test_network_kitti_small_is_a_predictor(kitti_folder):
 
 
 def test_run_on_a_kitti_folder_uses_the_shipped_network_and_says_so(kitti_folder):
-    from frontend_eval.cli.run_cmd import default_predictor
+    from frontend_eval.cli.common import default_predictor
 
     ds = open_dataset(kitti_folder)
-    assert default_predictor(ds, []) == "network:kitti-small"
+    assert default_predictor(str(kitti_folder), ds, [], announce=False) == "network:kitti-small"
+
+
+def test_track_on_a_kitti_folder_uses_the_shipped_network_too(kitti_folder, tmp_path):
+    res = CliRunner().invoke(main, ["track", "--data", str(kitti_folder), "--out", str(tmp_path / "t")])
+    assert res.exit_code == 0, res.output
+    assert "no --predictor given" in res.stderr and "network:kitti-small predicts" in res.stderr
+    assert "predictor network:kitti-small" in res.stderr
+    assert len((tmp_path / "t" / "poses.txt").read_text().splitlines()) == 3
 
 
 def test_a_synthetic_street_keeps_the_simulated_default(tmp_path):
-    from frontend_eval.cli.run_cmd import default_predictor
+    from frontend_eval.cli.common import default_predictor
     from frontend_eval.datasets import synthetic
 
     synthetic.generate("street", tmp_path, frames=2, seed=1, height=64, width=208)
-    assert default_predictor(open_dataset(tmp_path), []) == "simulated"
+    assert default_predictor(str(tmp_path), open_dataset(tmp_path), []) == "simulated"
 
 
 def test_unknown_name_lists_the_shipped_ones(kitti_folder, tmp_path):
