@@ -198,7 +198,8 @@ def write_reports(run: str | Path, snip, seg, note: str = "") -> dict:
 
 
 def _sequence_plots(lay: RunLayout, snip) -> None:
-    """Trajectory plot per whole-sequence run (all settings against the ground truth) and the point cloud image."""
+    """Trajectory plot per whole-sequence run (all settings against the ground truth, or alone where the sequence
+    has none) and the point cloud image."""
     from ..reporting import plots
     from ..reporting.pointcloud import read_ply
     from ..trajectory_io import read_tum_trajectory
@@ -206,15 +207,16 @@ def _sequence_plots(lay: RunLayout, snip) -> None:
     seq_rows = snip[snip["protocol"] == "sequence"]
     for (dataset, sequence), grp in seq_rows.groupby(["dataset", "sequence"]):
         gt_file = lay.trajectory("sequence", dataset, sequence, GROUND_TRUTH, 0)
-        if not gt_file.is_file():
-            continue
-        _, gt = read_tum_trajectory(gt_file)
+        gt = read_tum_trajectory(gt_file)[1] if gt_file.is_file() else None
         est = {}
         for _, r in grp.iterrows():
             f = lay.trajectory("sequence", dataset, sequence, method_label(Method.FRONTEND, r["setting"]), 0)
             if f.is_file():
                 est[r["setting"]] = read_tum_trajectory(f)[1]
-        plots.plot_trajectories(gt, est, lay.trajectory_figure(sequence), title=str(sequence))
+        if gt is None and not est:
+            continue
+        title = str(sequence) if gt is not None else f"{sequence} (no ground truth; the estimates' own scale)"
+        plots.plot_trajectories(gt, est, lay.trajectory_figure(sequence), title=title)
         for setting in ("full", *grp["setting"]):
             ply = lay.sequence_output(dataset, sequence, setting) / POINT_CLOUD
             if ply.is_file():

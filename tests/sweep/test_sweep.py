@@ -166,6 +166,13 @@ def test_a_sequence_without_ground_truth_poses_is_tracked_not_scored(street, tmp
     assert tidy["n_unscored"].tolist() == [20 - n_failed["orb_short"], 20 - n_failed["frontend"]]
     assert f"{40 - sum(n_failed.values())} not scored: no ground truth" in res.output
     assert (out / "figures" / "ate_kitti_snippets.png").exists()
+    # the whole sequence: Table II says no GT, and the trajectory and point cloud are drawn all the same
+    seq_out = tmp_path / "seq"
+    res = invoke("run", "--data", root, "--protocol", "sequence", "--settings", "full", "--quiet", "--out", seq_out)
+    assert res.exit_code == 0, res.output
+    assert "| O.M.+P.U.+D.W. | no GT | 0 |" in (seq_out / "tables" / "table2.md").read_text()
+    assert (seq_out / "figures" / "trajectory_street_s4.png").is_file()
+    assert list((seq_out / "figures").glob("pointcloud_street_s4_*.png"))
 
 
 @pytest.mark.parametrize("args,needle", [
