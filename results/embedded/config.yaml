@@ -79,6 +79,7 @@ sources:
         inv_depth_range: 2.0
         min_sigma2: 1.0e-12
         failed_match_penalty: true
+        parts: both
       semantics:
         min_inlier_prob: 0.5
       invalid_prediction: error
@@ -125,6 +126,36 @@ sources:
         semantic: null
         batch_size: 8
         device: null
+        semantic_height: 312
+        semantic_width: 1024
+        movable_inlier_prob: null
+        movable_classes:
+        - person
+        - rider
+        - car
+        - truck
+        - bus
+        - train
+        - motorcycle
+        - bicycle
+      multiview:
+        radius: 2
+        window: centred
+        sigma_measured: 0.03
+        sigma_filled: 0.2
+        filled_inlier_scale: 0.5
+        min_confident: 0.05
+        sweep:
+          planes: 128
+          min_inv_depth: 0.002
+          max_inv_depth: 0.5
+          window: 7
+          min_zncc: 0.6
+          min_uniqueness: 0.05
+          min_texture: 0.01
+          consistency_planes: 2.0
+          min_sweep_px: 4.0
+          plane_chunk: 16
     evaluation:
       snippet_length: 5
       snippet_stride: null
@@ -141,11 +172,25 @@ sources:
       mask_weight: 0.2
       smooth_weight: 0.001
       ssim_weight: 0.0
+      min_reprojection: false
+      automask: false
+      geometry_consistency: 0.0
+      self_discovered_mask: false
+      pose_warmup_steps: 0
       translation_scale: 1.0
       rotation_scale: 0.01
       flip: true
       seed: 0
+      supervision: photometric
+      silog_lambda: 0.85
+      unconfident_weight: 0.2
+      mask_error_scale: 0.15
+      augment: 0.0
+      backbone: dispnet
+      pretrained_lr_scale: 0.2
       sample_frame: -1
+      workers: 0
+      amp: true
 - root: /root/.cache/frontend-eval/embedded/v2/room
   kind: scannet
   label: room
@@ -216,6 +261,7 @@ sources:
         inv_depth_range: 4.0
         min_sigma2: 1.0e-12
         failed_match_penalty: true
+        parts: both
       semantics:
         min_inlier_prob: 0.5
       invalid_prediction: error
@@ -262,6 +308,36 @@ sources:
         semantic: null
         batch_size: 8
         device: null
+        semantic_height: 312
+        semantic_width: 1024
+        movable_inlier_prob: null
+        movable_classes:
+        - person
+        - rider
+        - car
+        - truck
+        - bus
+        - train
+        - motorcycle
+        - bicycle
+      multiview:
+        radius: 2
+        window: centred
+        sigma_measured: 0.03
+        sigma_filled: 0.2
+        filled_inlier_scale: 0.5
+        min_confident: 0.05
+        sweep:
+          planes: 128
+          min_inv_depth: 0.002
+          max_inv_depth: 0.5
+          window: 7
+          min_zncc: 0.6
+          min_uniqueness: 0.05
+          min_texture: 0.01
+          consistency_planes: 2.0
+          min_sweep_px: 4.0
+          plane_chunk: 16
     evaluation:
       snippet_length: 30
       snippet_stride: null
@@ -278,8 +354,22 @@ sources:
       mask_weight: 0.2
       smooth_weight: 0.001
       ssim_weight: 0.0
+      min_reprojection: false
+      automask: false
+      geometry_consistency: 0.0
+      self_discovered_mask: false
+      pose_warmup_steps: 0
       translation_scale: 1.0
       rotation_scale: 0.01
       flip: true
       seed: 0
+      supervision: photometric
+      silog_lambda: 0.85
+      unconfident_weight: 0.2
+      mask_error_scale: 0.15
+      augment: 0.0
+      backbone: dispnet
+      pretrained_lr_scale: 0.2
       sample_frame: -1
+      workers: 0
+      amp: true
