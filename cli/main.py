@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import warnings
-
 import click
 
 from frontend_eval import __version__
+from frontend_eval.warning_lines import show_warnings_once
 
 from .common import log_to_terminal
 from .evaluate_cmd import evaluate
@@ -19,25 +18,12 @@ from .track_cmd import track
 from .train_cmd import train
 
 
-_shown: set[str] = set()  # the warnings already printed: a file is often opened more than once in a command
-
-
-def _show_warning(message, category, filename, lineno, file=None, line=None):
-    """One 'warning: ...' line on stderr per distinct message."""
-    text = str(message)
-    if text in _shown:
-        return
-    _shown.add(text)
-    click.echo(f"warning: {text}", err=True)
-
-
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
 @click.version_option(__version__, prog_name="frontend-eval")
 def main() -> None:
     """Dense monocular SLAM front-end with a learned outlier-mask prior (Zhang & Leonard, ICRA 2021):
     readers for KITTI / ScanNet / TUM RGB-D, synthetic sequences, and the paper's evaluation metrics."""
-    _shown.clear()  # per command (tests invoke several in one process)
-    warnings.showwarning = _show_warning
+    show_warnings_once()  # afresh for each command (tests invoke several in one process)
     log_to_terminal()
 
 

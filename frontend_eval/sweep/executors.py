@@ -46,9 +46,12 @@ class LocalExecutor:
                 save(run_unit(ctx, u, want_figure=u is figure_unit))
                 progress(u)
             return
+        from ..warning_lines import warnings_shown
+
         threads = max(1, torch.get_num_threads() // self.workers)
         pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(self.sources, self.device, run_dir, threads))
+                                   initializer=_init_worker,
+                                   initargs=(self.sources, self.device, run_dir, threads, warnings_shown()))
         try:
             futures = {pool.submit(_work, u, u is figure_unit): u for u in units}
             for f in as_completed(futures):
@@ -68,13 +71,17 @@ class LocalExecutor:
 _CTX: Context | None = None
 
 
-def _init_worker(sources, device, run_dir, threads):
+def _init_worker(sources, device, run_dir, threads, warned=None):
     """A worker process: its own torch thread share and its own opened datasets; SIGINT is the driver's to handle
-    (a Ctrl-C reaches the whole process group)."""
+    (a Ctrl-C reaches the whole process group). ``warned``: where the driver prints its warnings once
+    (runtime.show_warnings_once), the messages it printed, so the worker prints only new ones, the same way."""
     import torch
 
     from ..runtime import keep_freed_memory_for_reuse
+    from ..warning_lines import show_warnings_once
 
+    if warned is not None:
+        show_warnings_once(warned)
     global _CTX
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(max(1, threads))
