@@ -125,7 +125,7 @@ def run(ctx, config_path, root, kind, sequences, settings, methods, predictor_sp
 
 
 def outcome_counts(snip) -> str:
-    """ "N failed" of a run's snippets.csv rows, and ", M not scored (no ground truth)" where any are."""
+    """ "N failed" of a run's snippets.csv rows, and ", M not scored: no ground truth" where any are."""
     from frontend_eval.reporting.tables import _normalise, _unscored
 
     d = _normalise(snip)
