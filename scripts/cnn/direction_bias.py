@@ -91,17 +91,24 @@ def snippet_directions(seq, starts, trajectories: dict) -> list[dict]:
     return rows
 
 
-def run_estimators(seq, nat, starts, priors: dict, frontend) -> dict:
-    """Each estimator's camera-to-first-camera poses (L,4,4) per snippet (None where it failed): orb_short on the
-    native-resolution frames, then the front-end's O.M.+D.W. and full settings with each prior."""
+def orb_poses(nat, start: int, cache: dict):
+    """orb_short's camera-to-first-camera poses (L,4,4) of the snippet at ``start`` on the native-resolution frames,
+    None where it failed; kept in ``cache`` (start -> poses) so parts 2 and 3 run it once per snippet."""
     from frontend_eval.baselines.orb_short import OrbShortParams, orb_short
+
+    if start not in cache:
+        r = orb_short([nat.gray(i) for i in range(start, start + LENGTH)], nat.K, OrbShortParams())
+        cache[start] = None if r.failed else r.T_c0_c
+    return cache[start]
+
+
+def run_estimators(seq, nat, starts, priors: dict, frontend, orb: dict) -> dict:
+    """Each estimator's camera-to-first-camera poses (L,4,4) per snippet (None where it failed): orb_short
+    (orb_poses, cache ``orb``), then the front-end's O.M.+D.W. and full settings with each prior."""
     from frontend_eval.frontend.pipeline import run_snippets
     from frontend_eval.frontend.settings import SETTINGS
 
-    out = {"orb_short": []}
-    for s in starts:
-        r = orb_short([nat.gray(i) for i in range(s, s + LENGTH)], nat.K, OrbShortParams())
-        out["orb_short"].append(None if r.failed else r.T_c0_c)
+    out = {"orb_short": [orb_poses(nat, s, orb) for s in starts]}
     windows = [np.arange(s, s + LENGTH) for s in starts]
     for label, frames in priors.items():
         for setting, name in (("om_dw", "O.M.+D.W."), ("full", "full")):
@@ -111,17 +118,15 @@ def run_estimators(seq, nat, starts, priors: dict, frontend) -> dict:
     return out
 
 
-def along(seq, nat, name: str) -> list[dict]:
+def along(nat, name: str, orb: dict) -> list[dict]:
     """Part 3: orb_short's direction error (frame 4 against frame 0) on every other snippet of the whole sequence,
-    the median per stretch of STRETCH frames."""
-    from frontend_eval.baselines.orb_short import OrbShortParams, orb_short
-
+    the median per stretch of STRETCH frames (orb_poses, cache ``orb``)."""
     errs = []
     for s in range(0, len(nat) - LENGTH + 1, 2):
-        r = orb_short([nat.gray(i) for i in range(s, s + LENGTH)], nat.K, OrbShortParams())
+        T_c0_c = orb_poses(nat, s, orb)
         gt = np.linalg.inv(nat.poses[s]) @ nat.poses[s + LENGTH - 1]
-        if not r.failed:
-            errs.append((s, *direction_error(r.T_c0_c[LENGTH - 1], gt)))
+        if T_c0_c is not None:
+            errs.append((s, *direction_error(T_c0_c[LENGTH - 1], gt)))
     e = pd.DataFrame(errs, columns=["start", "x", "y", "z", "angle"])
     rows = []
     for lo in range(0, len(nat), STRETCH):
@@ -157,9 +162,10 @@ def main() -> None:
         mvs = make_predictor(f"files:{root / 'predictions' / 'mvs_gt_poses'}")
         priors = {"multiview": {s: mv.predict_frame(seq, s) for s in starts},
                   "MVS prior": {s: mvs.predict_frame(seq, s) for s in starts}}
-        rows = snippet_directions(seq, starts, run_estimators(seq, nat, starts, priors, cfg.frontend))
+        orb = {}
+        rows = snippet_directions(seq, starts, run_estimators(seq, nat, starts, priors, cfg.frontend, orb))
         direction += [{"sequence": name, **r} for r in rows]
-        stretches += along(seq, nat, name)
+        stretches += along(nat, name, orb)
     direction, stretches = pd.DataFrame(direction), pd.DataFrame(stretches)
     pd.concat([paired.assign(part="paired"), direction.assign(part="direction"), stretches.assign(part="along")],
               ignore_index=True).to_csv(out / "direction_bias.csv", index=False, float_format="%.6g")
