@@ -212,6 +212,18 @@ def references() -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
+def trained_on_07(work: Path, label: str) -> pd.DataFrame | None:
+    """Table I style for ``label``'s 07 snippets whose five frames all lie in frames 0-99, the frames every variant
+    trained on (from its 07 run in ``work``; None when that run is not there)."""
+    folder = work / f"run_{slug(label)}_07"
+    if not (folder / "snippets.csv").exists():
+        return None
+    d = snippets(folder, prior=label)
+    d = d[d.start + d.snippet_length <= HELD_OUT_START]
+    s = summary(d, ["prior", "method_setting"], "zhou_ate")
+    return s[["prior", "method_setting", "snippets", "failed", "mean", "std", "median", "max"]]
+
+
 def table_one(d: pd.DataFrame, seq: str) -> pd.DataFrame:
     """Table I style: rows = prior / method_setting, mean ± std, median, failed over the sequence's snippets."""
     s = summary(d[d.sequence == seq], ["prior", "method_setting"], "zhou_ate")
@@ -334,6 +346,13 @@ def main() -> None:
         report += [f"## {seq}", "", md(t), ""]
         if (d.prior == shipped).any():
             figure_along(d, seq, shipped, out / f"ate_along_{seq}.png")
+    seen = trained_on_07(work, shipped)
+    if seen is not None:
+        seen.to_csv(out / "summary_07_trained_on.csv", index=False)
+        report += ["## 07 frames 0-99, trained on (the shipped network)", "",
+                   "The 07 snippets whose five frames all lie in frames 0-99, which every variant trained on: how "
+                   "well the shipped network does where it has seen the frames, beside the held-out table above.",
+                   "", md(seen), ""]
     report += ["## Training wall time (2-core CPU)", "", md(pd.DataFrame(walls).drop(columns="checkpoint")), ""]
     publish(out / "summary.md", report)
 
