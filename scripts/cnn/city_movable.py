@@ -1,0 +1,188 @@
+"""What ESPNet's movable-class prior adds on the colour city street, which has pedestrians, cyclists and moving cars
+but no ground truth, measured against ORB's poses; the same measure on 07's held-out frames checks it against the
+ground truth. Writes results/cnn/real/city_movable.{md,csv}.
+
+The reference on the city street is orb_short's trajectory of each snippet (ORB features at full resolution,
+essential matrix, PnP; independent of the dense front-end and of both priors), scaled to unit length (its frame 4
+one unit from frame 0). Each estimate is scored against it with Zhou's ATE (SfMLearner's formula), so the numbers
+are fractions of the snippet's length, and the two priors are compared snippet by snippet. Snippets where ORB failed
+are left out and counted. On 07 frames 100-159 the same proxy stands beside the true Zhou ATE, to show whether it
+ranks the two priors as the ground truth does.
+
+    python scripts/cnn/city_movable.py [--shared ../shared] [--out results/cnn/real]
+
+The priors are `network:kitti-small` as configured in configs/kitti.yaml, and the same with
+`predictor.network.semantic: espnet-cityscapes` and `movable_inlier_prob` q = 0.3 (w' = w (1 - P_movable (1 - q))),
+the variant of results/cnn/real's tables. Run alone on the machine: about 6 min on 2 cores.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "scripts" / "real"))
+sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
+from direction_bias import orb_poses  # noqa: E402
+from experiments import md, publish  # noqa: E402
+from real import HELD_OUT_START, MOVABLE_Q, arguments, espnet_config, folders  # noqa: E402
+
+from frontend_eval.predictors.base import Predictor  # noqa: E402
+
+LENGTH = 5
+SETTINGS = (("full", "full"), ("om_dw", "O.M.+D.W."), ("om_pu", "O.M.+P.U."))
+PRIORS = ("network", "network + ESPNet movable prior")
+MOVABLE = 0.5  # a pixel counts as movable where P_movable exceeds this
+
+
+class Memo(Predictor):
+    """A predictor's keyframe predictions, each computed once (both priors serve three settings)."""
+
+    def __init__(self, inner: Predictor):
+        self.inner, self.name, self.frames = inner, inner.name, {}
+
+    def predict_frame(self, sequence, index: int):
+        if int(index) not in self.frames:
+            self.frames[int(index)] = self.inner.predict_frame(sequence, int(index))
+        return self.frames[int(index)]
+
+
+def unit_length(positions: np.ndarray) -> np.ndarray:
+    """A snippet's positions (L, 3) relative to its first, scaled so that the last is one unit from the first."""
+    p = positions - positions[0]
+    return p / np.linalg.norm(p[-1])
+
+
+def movable_probability(plain, espnet) -> np.ndarray:
+    """P_movable recovered from the two masks, w' = w (1 - P (1 - q)) -> P = (1 - w' / w) / (1 - q)."""
+    w, w2 = plain.inlier_prob.astype(np.float64), espnet.inlier_prob.astype(np.float64)
+    ratio = np.divide(w2, w, out=np.ones_like(w), where=w > 1e-6)
+    return np.clip((1.0 - ratio) / (1.0 - MOVABLE_Q), 0.0, 1.0)
+
+
+def track(seq, starts, predictors: dict, frontend) -> dict:
+    """(prior, setting) -> per snippet the camera-to-first-camera poses (L, 4, 4), None where tracking failed."""
+    from frontend_eval.frontend.pipeline import run_snippets
+    from frontend_eval.frontend.settings import SETTINGS as ALL
+
+    windows = [np.arange(s, s + LENGTH) for s in starts]
+    out = {}
+    for prior, predictor in predictors.items():
+        for setting, _ in SETTINGS:
+            results = run_snippets(seq, windows, predictor, ALL[setting], frontend)
+            out[(prior, setting)] = [None if r.failed else r.T_c0_c for r in results]
+            print(seq.name, prior, setting, "done", flush=True)
+    return out
+
+
+def scores(seq, starts, tracked: dict, orb: dict, has_gt: bool) -> pd.DataFrame:
+    """One row per snippet, prior and setting: the proxy (Zhou ATE against ORB's unit-length trajectory) and, with
+    ground truth, the true Zhou ATE (m)."""
+    from frontend_eval.evaluation.ate import zhou_ate
+
+    rows = []
+    for (prior, setting), poses in tracked.items():
+        for s, T in zip(starts, poses):
+            ref = orb[s]
+            row = {"sequence": seq.name, "start": s, "prior": prior, "setting": setting, "failed": T is None,
+                   "orb_failed": ref is None, "proxy": np.nan, "zhou_ate": np.nan}
+            if T is not None and ref is not None:
+                row["proxy"] = zhou_ate(unit_length(ref[:, :3, 3]), T[:, :3, 3])
+            if T is not None and has_gt:
+                gt = np.linalg.inv(seq.poses[s])[None] @ seq.poses[s:s + LENGTH]
+                row["zhou_ate"] = zhou_ate(gt[:, :3, 3], T[:, :3, 3])
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def movable_share(seq, starts, plain: Memo, espnet: Memo) -> dict:
+    """Over the keyframes: the mean share of pixels with P_movable > MOVABLE, and the share of keyframes with any
+    (at least 1 % of the frame)."""
+    shares = np.array([(movable_probability(plain.predict_frame(seq, s), espnet.predict_frame(seq, s)) > MOVABLE)
+                       .mean() for s in starts])
+    return {"movable_pixels": shares.mean(), "keyframes_with_movable": (shares >= 0.01).mean()}
+
+
+def paired(d: pd.DataFrame, metric: str) -> list[dict]:
+    """Per setting: both priors' means over the snippets both scored, and ESPNet - network paired per snippet."""
+    rows = []
+    for setting, label in SETTINGS:
+        p = d[d.setting == setting].pivot_table(index="start", columns="prior", values=metric).dropna()
+        x = p[PRIORS[1]] - p[PRIORS[0]]
+        rows.append({"setting": label, "metric": metric, "snippets": len(x), PRIORS[0]: p[PRIORS[0]].mean(),
+                     PRIORS[1]: p[PRIORS[1]].mean(), "espnet_minus_network": x.mean(),
+                     "standard_error": x.std(ddof=1) / np.sqrt(len(x)), "relative": x.mean() / p[PRIORS[0]].mean(),
+                     "espnet_lower_in": f"{int((x < 0).sum())}/{len(x)}"})
+    return rows
+
+
+def main() -> None:
+    import torch
+
+    from frontend_eval.config import load_config
+    from frontend_eval.datasets import open_dataset
+    from frontend_eval.datasets.base import image_size
+    from frontend_eval.predictors import make_predictor
+    from frontend_eval.predictors.factory import predictor_params
+
+    shared, work, out = folders(arguments(__doc__.splitlines()[0]).parse_args())
+    torch.set_num_threads(2)
+    cfg = load_config(ROOT / "configs" / "kitti.yaml")
+    cfg_esp = load_config(espnet_config(work, MOVABLE_Q))
+    spec = "network:kitti-small"
+    tables, shares, counts = [], [], []
+    for folder, name, first in (("kitti_odometry_07", "07", HELD_OUT_START), ("kitti_unlabelled_city", "city_133", 0)):
+        root = shared / "data" / folder
+        seq = open_dataset(root, size=(128, 416)).sequence(name)
+        nat = open_dataset(root, size=image_size(seq.images[0])).sequence(name)
+        starts = list(range(first, len(seq) - LENGTH + 1))
+        plain = Memo(make_predictor(spec, params=predictor_params(spec, cfg.predictor)))
+        espnet = Memo(make_predictor(spec, params=predictor_params(spec, cfg_esp.predictor)))
+        orb: dict = {}
+        for s in starts:
+            orb_poses(nat, s, orb)
+        tracked = track(seq, starts, dict(zip(PRIORS, (plain, espnet))), cfg.frontend)
+        d = scores(seq, starts, tracked, orb, seq.poses is not None)
+        tables.append(d)
+        shares.append({"sequence": name, **movable_share(seq, starts, plain, espnet)})
+        counts.append({"sequence": name, "snippets": len(starts), "orb_failed": sum(orb[s] is None for s in starts),
+                       **{f"failed: {prior}, {label}": int(d[(d.prior == prior) & (d.setting == setting)].failed.sum())
+                          for prior in PRIORS for setting, label in SETTINGS},
+                       "failed where ORB also failed": int((d.failed & d.orb_failed).sum()),
+                       "failed in all": int(d.failed.sum())})
+    d = pd.concat(tables, ignore_index=True)
+    d.to_csv(out / "city_movable.csv", index=False, float_format="%.6g")
+    pairs = []
+    for name, g in d.groupby("sequence", sort=False):
+        for metric in ("proxy", "zhou_ate"):
+            if g[metric].notna().any():
+                pairs += [{"sequence": name, **r} for r in paired(g, metric)]
+    pairs = pd.DataFrame(pairs)
+    g07 = d[(d.sequence == "07") & d.proxy.notna()]
+    rho = g07[["proxy", "zhou_ate"]].corr(method="spearman").iloc[0, 1]
+    publish(out / "city_movable.md", [
+        "# ESPNet's movable-class prior on the colour city street, against ORB's poses "
+        "(written by scripts/cnn/city_movable.py)", "",
+        f"Priors: `{spec}` and the same with ESPNet's movable-class prior (q = {MOVABLE_Q}). 5-frame snippets: "
+        f"07 starts {HELD_OUT_START}-155 (held out), city_133 every start. proxy: Zhou's ATE against orb_short's "
+        "trajectory of the snippet scaled to unit length (a fraction of the snippet's length); zhou_ate: against "
+        "the ground truth (m, 07 only). ESPNet - network: paired per snippet over the snippets both priors and ORB "
+        "scored.", "",
+        "## Snippets", "", "orb_failed: snippets where orb_short failed (no proxy there); failed: snippets where "
+        "the front-end failed (tracking diverged or too few valid pixels), per prior and setting.", "",
+        md(pd.DataFrame(counts)), "",
+        "## How much of each keyframe ESPNet calls movable", "",
+        f"movable_pixels: the mean share of a keyframe's pixels with P_movable > {MOVABLE}; keyframes_with_movable: "
+        "the share of keyframes where that is at least 1 %.", "", md(pd.DataFrame(shares)), "",
+        "## ESPNet - network, per setting", "", md(pairs), "",
+        f"On 07 the proxy and the true Zhou ATE rank the snippets alike: Spearman {rho:.3f} over "
+        f"{len(g07)} scored (snippet, prior, setting) rows.", ""])
+    print(pairs.to_string())
+
+
+if __name__ == "__main__":
+    main()
