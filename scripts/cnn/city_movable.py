@@ -7,7 +7,9 @@ essential matrix, PnP; independent of the dense front-end and of both priors), s
 one unit from frame 0). Each estimate is scored against it with Zhou's ATE (SfMLearner's formula), so the numbers
 are fractions of the snippet's length, and the two priors are compared snippet by snippet. Snippets where ORB failed
 are left out and counted. On 07 frames 100-159 the same proxy stands beside the true Zhou ATE, to show whether it
-ranks the two priors as the ground truth does.
+ranks the two priors as the ground truth does. Where the car stands still (12 city snippets, at a crossing with
+people and a car passing; orb_short sees no parallax there), the truth is known without ground truth: no motion.
+There any tracked translation is error, and the two priors are compared by it.
 
     python scripts/cnn/city_movable.py [--shared ../shared] [--out results/cnn/real]
 
@@ -27,7 +29,6 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts" / "real"))
 sys.path.insert(0, str(ROOT / "scripts" / "cnn"))
-from direction_bias import orb_poses  # noqa: E402
 from experiments import md, publish  # noqa: E402
 from real import HELD_OUT_START, MOVABLE_Q, arguments, espnet_config, folders  # noqa: E402
 
@@ -37,6 +38,7 @@ LENGTH = 5
 SETTINGS = (("full", "full"), ("om_dw", "O.M.+D.W."), ("om_pu", "O.M.+P.U."))
 PRIORS = ("network", "network + ESPNet movable prior")
 MOVABLE = 0.5  # a pixel counts as movable where P_movable exceeds this
+STATIC = "no parallax"  # orb_short's reason where its matches move only as a pure rotation would: a static camera
 
 
 class Memo(Predictor):
@@ -99,6 +101,26 @@ def scores(seq, starts, tracked: dict, orb: dict, has_gt: bool) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def stationary(name: str, starts, static: list, tracked: dict, orb: dict) -> pd.DataFrame:
+    """Where the camera stood still (orb_short: no parallax beyond a pure rotation), any tracked motion is error.
+    Per prior and setting over those snippets: the mean |t_j| over frames 1-4 (the network's roughly metric
+    scale, m) and the mean rotation angle of frame 4 (deg); beside it, the median |t_4| where ORB worked (the
+    moving snippets), for scale."""
+    rows = []
+    for (prior, setting), poses in tracked.items():
+        by_start = dict(zip(starts, poses))
+        still = [by_start[s] for s in static if by_start[s] is not None]
+        moving = [by_start[s] for s in starts if orb[s] is not None and by_start[s] is not None]
+        t = [np.linalg.norm(T[1:, :3, 3], axis=1).mean() for T in still]
+        angle = [np.degrees(np.arccos(np.clip((np.trace(T[-1, :3, :3]) - 1) / 2, -1.0, 1.0))) for T in still]
+        rows.append({"sequence": name, "prior": prior, "setting": dict(SETTINGS)[setting],
+                     "static_snippets": len(still), "static_failed": len(static) - len(still),
+                     "mean_translation_m": np.mean(t) if t else np.nan, "max_translation_m": max(t, default=np.nan),
+                     "rotation_deg": np.mean(angle) if angle else np.nan,
+                     "moving_median_t4_m": np.median([np.linalg.norm(T[-1, :3, 3]) for T in moving])})
+    return pd.DataFrame(rows)
+
+
 def movable_share(seq, starts, plain: Memo, espnet: Memo) -> dict:
     """Over the keyframes: the mean share of pixels with P_movable > MOVABLE, and the share of keyframes with any
     (at least 1 % of the frame)."""
@@ -123,6 +145,7 @@ def paired(d: pd.DataFrame, metric: str) -> list[dict]:
 def main() -> None:
     import torch
 
+    from frontend_eval.baselines.orb_short import OrbShortParams, orb_short
     from frontend_eval.config import load_config
     from frontend_eval.datasets import open_dataset
     from frontend_eval.datasets.base import image_size
@@ -134,7 +157,7 @@ def main() -> None:
     cfg = load_config(ROOT / "configs" / "kitti.yaml")
     cfg_esp = load_config(espnet_config(work, MOVABLE_Q))
     spec = "network:kitti-small"
-    tables, shares, counts = [], [], []
+    tables, shares, counts, stills, static_starts = [], [], [], [], {}
     for folder, name, first in (("kitti_odometry_07", "07", HELD_OUT_START), ("kitti_unlabelled_city", "city_133", 0)):
         root = shared / "data" / folder
         seq = open_dataset(root, size=(128, 416)).sequence(name)
@@ -142,13 +165,15 @@ def main() -> None:
         starts = list(range(first, len(seq) - LENGTH + 1))
         plain = Memo(make_predictor(spec, params=predictor_params(spec, cfg.predictor)))
         espnet = Memo(make_predictor(spec, params=predictor_params(spec, cfg_esp.predictor)))
-        orb: dict = {}
-        for s in starts:
-            orb_poses(nat, s, orb)
+        runs = {s: orb_short([nat.gray(i) for i in range(s, s + LENGTH)], nat.K, OrbShortParams()) for s in starts}
+        orb = {s: None if r.failed else r.T_c0_c for s, r in runs.items()}
+        static = [s for s, r in runs.items() if r.failed and STATIC in r.reason]
         tracked = track(seq, starts, dict(zip(PRIORS, (plain, espnet))), cfg.frontend)
         d = scores(seq, starts, tracked, orb, seq.poses is not None)
         tables.append(d)
+        stills.append(stationary(name, starts, static, tracked, orb))
         shares.append({"sequence": name, **movable_share(seq, starts, plain, espnet)})
+        static_starts[name] = ", ".join(map(str, static)) or "none"
         counts.append({"sequence": name, "snippets": len(starts), "orb_failed": sum(orb[s] is None for s in starts),
                        **{f"failed: {prior}, {label}": int(d[(d.prior == prior) & (d.setting == setting)].failed.sum())
                           for prior in PRIORS for setting, label in SETTINGS},
@@ -179,6 +204,13 @@ def main() -> None:
         f"movable_pixels: the mean share of a keyframe's pixels with P_movable > {MOVABLE}; keyframes_with_movable: "
         "the share of keyframes where that is at least 1 %.", "", md(pd.DataFrame(shares)), "",
         "## ESPNet - network, per setting", "", md(pairs), "",
+        "## Where the camera stood still", "",
+        f"The snippets where orb_short failed with '{STATIC}' (its matches move as a pure rotation would, under 2 px "
+        "beyond it at the 90th percentile): the car stands, so any tracked translation or rotation is error. "
+        "mean_translation_m: the mean |t_j| over frames 1-4, in the network's roughly metric scale; rotation_deg: "
+        "frame 4's rotation angle; moving_median_t4_m: for scale, the median |t_4| over the snippets where ORB "
+        f"worked. Static snippets: {', '.join(f'{n}: {v}' for n, v in static_starts.items())}.", "",
+        md(pd.concat(stills, ignore_index=True).query("static_snippets > 0")), "",
         f"On 07 the proxy and the true Zhou ATE rank the snippets alike: Spearman {rho:.3f} over "
         f"{len(g07)} scored (snippet, prior, setting) rows.", ""])
     print(pairs.to_string())
