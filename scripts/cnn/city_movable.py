@@ -15,7 +15,7 @@ There any tracked translation is error, and the two priors are compared by it.
 
 The priors are `network:kitti-small` as configured in configs/kitti.yaml, and the same with
 `predictor.network.semantic: espnet-cityscapes` and `movable_inlier_prob` q = 0.3 (w' = w (1 - P_movable (1 - q))),
-the variant of results/cnn/real's tables. Run alone on the machine: about 6 min on 2 cores.
+the variant of results/cnn/real's tables. Run alone on the machine: about 4 min on 2 cores.
 """
 
 from __future__ import annotations
@@ -106,13 +106,15 @@ def stationary(name: str, starts, static: list, tracked: dict, orb: dict) -> pd.
     Per prior and setting over those snippets: the mean |t_j| over frames 1-4 (the network's roughly metric
     scale, m) and the mean rotation angle of frame 4 (deg); beside it, the median |t_4| where ORB worked (the
     moving snippets), for scale."""
+    from frontend_eval.evaluation.kitti_metrics import rotation_error
+
     rows = []
     for (prior, setting), poses in tracked.items():
         by_start = dict(zip(starts, poses))
         still = [by_start[s] for s in static if by_start[s] is not None]
         moving = [by_start[s] for s in starts if orb[s] is not None and by_start[s] is not None]
         t = [np.linalg.norm(T[1:, :3, 3], axis=1).mean() for T in still]
-        angle = [np.degrees(np.arccos(np.clip((np.trace(T[-1, :3, :3]) - 1) / 2, -1.0, 1.0))) for T in still]
+        angle = [np.degrees(rotation_error(T[-1])) for T in still]
         rows.append({"sequence": name, "prior": prior, "setting": dict(SETTINGS)[setting],
                      "static_snippets": len(still), "static_failed": len(static) - len(still),
                      "mean_translation_m": np.mean(t) if t else np.nan, "max_translation_m": max(t, default=np.nan),

@@ -219,9 +219,7 @@ def trained_on_07(work: Path, label: str) -> pd.DataFrame | None:
     if not (folder / "snippets.csv").exists():
         return None
     d = snippets(folder, prior=label)
-    d = d[d.start + d.snippet_length <= HELD_OUT_START]
-    s = summary(d, ["prior", "method_setting"], "zhou_ate")
-    return s[["prior", "method_setting", "snippets", "failed", "mean", "std", "median", "max"]]
+    return table_one(d[d.start + d.snippet_length <= HELD_OUT_START].assign(sequence="07"), "07")
 
 
 def table_one(d: pd.DataFrame, seq: str) -> pd.DataFrame:
